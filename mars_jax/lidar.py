@@ -1,0 +1,165 @@
+"""The 2D LiDAR: rays cast on the ground-truth grid reveal FREE cells up to the first WALL.
+
+``num_rays`` rays leave the centre of the agent's cell at angles ``2*pi*(k + 0.5)/num_rays``
+(evenly spread; the half-step offset means no ray passes exactly through a cell corner or runs
+along a grid line, so the cells a ray crosses are unambiguous). A ray crosses, in order, every
+cell it enters at a distance below ``max_range``. It reveals those cells up to and including
+the first WALL, which it reveals as WALL; nothing behind a wall is revealed. Outside the grid
+reads as WALL.
+
+The cells each ray crosses do not depend on where the agent stands, so they are tabulated once
+(in NumPy, per ``(num_rays, max_range)``) and a scan is a few gathers on a small patch.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mars_jax.maps import CELL_DTYPE, UNKNOWN, WALL, crop
+
+NUM_RAYS = 64
+MAX_RANGE = 10
+
+
+def ray_cells(angle: float, max_range: float) -> list[tuple[int, int]]:
+    """Cells (row, col offsets) crossed by one ray from the centre of cell (0, 0), in order.
+
+    Grid traversal (Amanatides and Woo): the ray enters a new cell at each grid line it
+    crosses; cells entered at a distance below ``max_range`` are kept.
+    """
+    dy, dx = math.sin(angle), math.cos(angle)
+    step_y, step_x = (1 if dy > 0 else -1), (1 if dx > 0 else -1)
+    t_dy = abs(1.0 / dy) if dy != 0 else math.inf
+    t_dx = abs(1.0 / dx) if dx != 0 else math.inf
+    t_y, t_x = 0.5 * t_dy, 0.5 * t_dx  # distance to the first horizontal / vertical grid line
+    row = col = 0
+    cells = [(0, 0)]
+    while True:
+        if t_x < t_y:
+            t, col, t_x = t_x, col + step_x, t_x + t_dx
+        else:
+            t, row, t_y = t_y, row + step_y, t_y + t_dy
+        if t >= max_range:
+            return cells
+        cells.append((row, col))
+
+
+class RayTable(NamedTuple):
+    """Static description of the rays, shared by every scan with the same settings."""
+
+    radius: int  # patch half-size: every crossed cell has |offset| <= radius
+    cell: np.ndarray  # int32[R, M] flat index of the m-th cell of ray k in the patch
+    valid: np.ndarray  # bool[R, M] False past the end of a ray
+    order: np.ndarray  # int32[R*M] permutation that sorts (ray, m) entries by patch cell
+    sorted_cell: np.ndarray  # int32[R*M] cell[...].ravel()[order]
+
+
+@functools.cache
+def ray_table(num_rays: int = NUM_RAYS, max_range: int = MAX_RANGE) -> RayTable:
+    """Tabulate the cells each ray crosses. Raises ValueError for a bad setting."""
+    if int(num_rays) != num_rays or num_rays < 1:
+        raise ValueError(f"LiDAR num_rays must be a positive integer, got {num_rays!r}")
+    if not (max_range > 0):
+        raise ValueError(f"LiDAR max_range must be positive, got {max_range!r}")
+    rays = [ray_cells(2 * math.pi * (k + 0.5) / num_rays, max_range) for k in range(num_rays)]
+    radius = max(max(abs(r), abs(c)) for cells in rays for r, c in cells)
+    side = 2 * radius + 1
+    m = max(len(cells) for cells in rays)
+    cell = np.zeros((num_rays, m), np.int32)
+    valid = np.zeros((num_rays, m), bool)
+    for k, cells in enumerate(rays):
+        flat = [(r + radius) * side + (c + radius) for r, c in cells]
+        cell[k, : len(flat)] = flat
+        cell[k, len(flat) :] = flat[-1]
+        valid[k, : len(flat)] = True
+    order = np.argsort(cell.ravel(), kind="stable").astype(np.int32)
+    return RayTable(radius, cell, valid, order, cell.ravel()[order])
+
+
+def patch(truth: jax.Array, pos: jax.Array, radius: int) -> jax.Array:
+    """The (2*radius+1)^2 patch of ``truth`` centred on ``pos``; outside the grid is WALL."""
+    return crop(truth, pos, 2 * radius + 1, WALL)
+
+
+def scan_patch(
+    truth: jax.Array, pos: jax.Array, num_rays: int = NUM_RAYS, max_range: int = MAX_RANGE
+) -> jax.Array:
+    """What one scan from ``pos`` (int32[2]) reveals, as a patch centred on ``pos``.
+
+    Returns int8[2p+1, 2p+1] with p = ``ray_table(num_rays, max_range).radius``: the ground-truth
+    code (FREE or WALL) of every revealed cell and UNKNOWN elsewhere. Cells outside the grid
+    may show as WALL; ``reveal`` drops them.
+    """
+    table = ray_table(num_rays, max_range)
+    side = 2 * table.radius + 1
+    local = patch(truth, pos, table.radius).reshape(-1)
+    wall = local[table.cell] == WALL  # [R, M]
+    blocked = (jnp.cumsum(wall, axis=1) - wall) > 0  # a wall stands before this cell
+    visible = jnp.asarray(table.valid) & ~blocked
+    seen = jax.ops.segment_max(
+        visible.reshape(-1)[table.order].astype(jnp.int8),
+        jnp.asarray(table.sorted_cell),
+        num_segments=side * side,
+        indices_are_sorted=True,
+    )
+    return jnp.where(seen > 0, local, UNKNOWN).reshape(side, side).astype(CELL_DTYPE)
+
+
+def _apply_patch(grid: jax.Array, codes: jax.Array, pos: jax.Array) -> jax.Array:
+    """Merge a patch centred on ``pos`` into ``grid`` (element-wise max); off-grid cells drop."""
+    h, w = grid.shape
+    radius = codes.shape[0] // 2
+    rows = pos[0] - radius + jnp.arange(codes.shape[0])
+    cols = pos[1] - radius + jnp.arange(codes.shape[1])
+    rows = jnp.where((rows >= 0) & (rows < h), rows, h)  # h is out of bounds: dropped
+    cols = jnp.where((cols >= 0) & (cols < w), cols, w)
+    return grid.at[rows[:, None], cols[None, :]].max(codes, mode="drop")
+
+
+def reveal(
+    grid: jax.Array,
+    truth: jax.Array,
+    pos: jax.Array,
+    num_rays: int = NUM_RAYS,
+    max_range: int = MAX_RANGE,
+) -> jax.Array:
+    """``grid`` (int8[H, W]) with one scan from ``pos`` merged in."""
+    return _apply_patch(grid, scan_patch(truth, pos, num_rays, max_range), pos)
+
+
+def scan(truth: jax.Array, pos: jax.Array, num_rays: int = NUM_RAYS, max_range: int = MAX_RANGE) -> jax.Array:
+    """One scan from ``pos`` as a full map int8[H, W]: revealed FREE/WALL cells, UNKNOWN elsewhere."""
+    return reveal(jnp.zeros_like(truth), truth, pos, num_rays, max_range)
+
+
+def reveal_path(
+    grid: jax.Array,
+    truth: jax.Array,
+    path: jax.Array,
+    length: jax.Array,
+    stride: int = 1,
+    num_rays: int = NUM_RAYS,
+    max_range: int = MAX_RANGE,
+) -> jax.Array:
+    """``grid`` with the scans along a path merged in.
+
+    Args:
+      path: int32[P, 2] cells in order; entries past ``length`` are ignored.
+      length: int32 number of steps; the path's cells are path[0..length].
+      stride: scan at every ``stride``-th cell of the path; the last cell is always scanned.
+    """
+    if stride < 1:
+        raise ValueError(f"LiDAR path stride must be at least 1, got {stride}")
+
+    def body(i, g):
+        on_path = (i <= length) & ((i % stride == 0) | (i == length))
+        codes = scan_patch(truth, path[i], num_rays, max_range)
+        return _apply_patch(g, jnp.where(on_path, codes, UNKNOWN).astype(CELL_DTYPE), path[i])
+
+    return jax.lax.fori_loop(0, path.shape[0], body, grid)

@@ -1,0 +1,105 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mars_jax import maps
+
+U, F, W = maps.UNKNOWN, maps.FREE, maps.WALL
+
+
+def _views_of(truth, rng, count):
+    """Maps consistent with ``truth``: each cell known with probability 0.5."""
+    known = rng.random((count, *truth.shape)) < 0.5
+    return np.where(known, truth, U).astype(np.int8)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_merge_is_symmetric_idempotent_and_keeps_known_cells(seed):
+    rng = np.random.default_rng(seed)
+    truth = np.where(rng.random((17, 23)) < 0.6, F, W).astype(np.int8)
+    a, b = _views_of(truth, rng, 2)
+    ab = np.asarray(maps.merge(jnp.asarray(a), jnp.asarray(b)))
+    np.testing.assert_array_equal(ab, np.asarray(maps.merge(jnp.asarray(b), jnp.asarray(a))))
+    np.testing.assert_array_equal(np.asarray(maps.merge(jnp.asarray(a), jnp.asarray(a))), a)
+    assert ((ab != U) == ((a != U) | (b != U))).all()  # known in either <=> known in the merge
+    assert (ab[ab != U] == truth[ab != U]).all()
+
+
+def test_frontier_on_a_hand_made_map():
+    grid = np.array(
+        [
+            [W, W, W, W, W],
+            [W, F, F, F, U],
+            [W, F, W, F, U],
+            [W, F, F, U, U],
+        ],
+        np.int8,
+    )
+    expected = np.array(
+        [
+            [0, 0, 0, 0, 0],
+            [0, 0, 0, 1, 0],
+            [0, 0, 0, 1, 0],
+            [0, 0, 1, 0, 0],
+        ],
+        bool,
+    )
+    np.testing.assert_array_equal(np.asarray(maps.frontier(jnp.asarray(grid))), expected)
+
+
+def test_local_window_at_corners_and_edges():
+    grid = (np.arange(60 * 50).reshape(60, 50) % 2 + 1).astype(np.int8)
+    size, half = maps.WINDOW_SIZE, maps.WINDOW_SIZE // 2
+    for pos in [(0, 0), (0, 49), (59, 0), (59, 49), (30, 0), (0, 25), (30, 25)]:
+        win = np.asarray(maps.local_window(jnp.asarray(grid), jnp.asarray(pos)))
+        assert win.shape == (size, size)
+        assert win[half, half] == grid[pos]
+        rows = np.arange(size) + pos[0] - half
+        cols = np.arange(size) + pos[1] - half
+        for i, r in enumerate(rows):
+            for j, c in enumerate(cols):
+                inside = 0 <= r < 60 and 0 <= c < 50
+                assert win[i, j] == (grid[r, c] if inside else W)
+
+
+def test_clusters_tile_the_window_exactly():
+    win = np.arange(45 * 45).reshape(45, 45)
+    cl = np.asarray(maps.clusters(jnp.asarray(win)))
+    assert cl.shape == (25, 9, 9)
+    np.testing.assert_array_equal(np.sort(cl.ravel()), np.arange(45 * 45))  # each cell once
+    idx = np.asarray(maps.cluster_index_map())
+    for a in range(25):
+        r, c = divmod(a, 5)
+        np.testing.assert_array_equal(cl[a], win[9 * r : 9 * r + 9, 9 * c : 9 * c + 9])
+        assert (idx[9 * r : 9 * r + 9, 9 * c : 9 * c + 9] == a).all()
+    assert idx[22, 22] == 12  # the agent's own cluster
+    batched = np.asarray(maps.clusters(jnp.asarray(np.stack([win, win + 1]))))
+    np.testing.assert_array_equal(batched[1], cl + 1)
+
+
+def test_observation_encoding():
+    win = np.full((45, 45), U, np.int8)
+    win[0, :] = W
+    win[22, 10:30] = F
+    obs = np.asarray(maps.encode_observation(jnp.asarray(win)))
+    assert obs.shape == (45, 45, maps.NUM_CHANNELS) and obs.dtype == np.float32
+    np.testing.assert_array_equal(obs[..., :3].argmax(-1), win)
+    assert (obs[..., :3].sum(-1) == 1).all()
+    assert obs[..., 3].sum() == 1 and obs[22, 22, 3] == 1
+
+
+def test_coverage_counts_known_free_cells():
+    truth = np.array([[W, F, F], [F, F, W]], np.int8)
+    grid = np.array([[W, F, U], [U, F, U]], np.int8)
+    assert float(maps.coverage(jnp.asarray(grid), jnp.asarray(truth))) == 0.5
+
+
+def test_window_vmaps_over_agents():
+    grid = jnp.asarray((np.arange(30 * 30).reshape(30, 30) % 3).astype(np.int8))
+    pos = jnp.array([[0, 0], [15, 15], [29, 3]])
+    many = jax.vmap(maps.local_window, in_axes=(None, 0))(grid, pos)
+    for p, w in zip(pos, many):
+        np.testing.assert_array_equal(np.asarray(w), np.asarray(maps.local_window(grid, p)))

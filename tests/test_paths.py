@@ -1,0 +1,161 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mars_jax import maps, maze, paths, reference
+
+SHAPE = (23, 70)  # not a multiple of 32 wide: exercises the last packed word
+BOUND = 200
+
+bfs = jax.jit(jax.vmap(paths.bfs_distances, in_axes=(0, 0, None)), static_argnums=2)
+nearest = jax.jit(jax.vmap(paths.nearest_target, in_axes=(0, 0, 0, None)), static_argnums=3)
+path_of = jax.jit(jax.vmap(paths.shortest_path, in_axes=(0, 0, 0, None)), static_argnums=3)
+
+
+def random_grids(seed, count=8, density=0.65):
+    rng = np.random.default_rng(seed)
+    free = rng.random((count, *SHAPE)) < density
+    src = np.stack([rng.integers(0, SHAPE[0], count), rng.integers(0, SHAPE[1], count)], 1)
+    free[np.arange(count), src[:, 0], src[:, 1]] = True
+    return free, src.astype(np.int32), rng
+
+
+@pytest.mark.parametrize("width", [1, 31, 32, 33, 70])
+def test_pack_unpack_round_trip(width):
+    mask = np.random.default_rng(width).random((3, width)) < 0.5
+    words = paths.pack(jnp.asarray(mask))
+    assert words.shape == (3, paths.num_words(width)) and words.dtype == jnp.uint32
+    np.testing.assert_array_equal(np.asarray(paths.unpack(words, width)), mask)
+
+
+def test_distances_on_a_hand_made_grid():
+    free = np.array(
+        [
+            [1, 1, 1, 0, 1],
+            [0, 0, 1, 0, 1],
+            [1, 1, 1, 1, 1],
+            [1, 0, 0, 0, 0],
+        ],
+        bool,
+    )
+    d = np.asarray(paths.bfs_distances(jnp.asarray(free), jnp.array([0, 0]), 20))
+    expected = np.array(
+        [
+            [0, 1, 2, -1, 8],
+            [-1, -1, 3, -1, 7],
+            [6, 5, 4, 5, 6],
+            [7, -1, -1, -1, -1],
+        ]
+    )
+    np.testing.assert_array_equal(d, expected)
+    bounded = np.asarray(paths.bfs_distances(jnp.asarray(free), jnp.array([0, 0]), 5))
+    np.testing.assert_array_equal(bounded, np.where(expected <= 5, expected, -1))
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_distances_equal_a_deque_bfs(seed):
+    free, src, _ = random_grids(seed)
+    for bound in (BOUND, 9):
+        out = np.asarray(bfs(jnp.asarray(free), jnp.asarray(src), bound))
+        for f, s, o in zip(free, src, out):
+            np.testing.assert_array_equal(o, reference.bfs_distances(f, s, bound))
+
+
+def test_distances_in_mazes_equal_a_deque_bfs(mazes):
+    grids = mazes(51, count=8, loop_fraction=0.2)
+    free = grids == maps.FREE
+    src = np.asarray(
+        jax.vmap(maze.sample_free_cell)(jax.random.split(jax.random.key(0), 8), jnp.asarray(grids))
+    )
+    out = np.asarray(bfs(jnp.asarray(free), jnp.asarray(src), 51 * 51))
+    for f, s, o in zip(free, src, out):
+        np.testing.assert_array_equal(o, reference.bfs_distances(f, s))
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.002, 0.02, 0.2]))
+def test_nearest_target_is_a_nearest_target(seed, target_density):
+    free, src, rng = random_grids(seed)
+    target = rng.random(free.shape) < target_density
+    found, cell, dist = (
+        np.asarray(x) for x in nearest(jnp.asarray(free), jnp.asarray(target), jnp.asarray(src), BOUND)
+    )
+    for i in range(len(free)):
+        ref_found, ref_cell, ref_dist = reference.nearest_target(free[i], target[i], src[i], BOUND)
+        assert bool(found[i]) == ref_found
+        assert int(dist[i]) == ref_dist
+        if ref_found:
+            assert tuple(cell[i]) == ref_cell
+            full = reference.bfs_distances(free[i], src[i])
+            reachable_targets = full[target[i] & free[i] & (full >= 0)]
+            assert int(dist[i]) == reachable_targets.min()
+            assert target[i][tuple(cell[i])] and full[tuple(cell[i])] == dist[i]
+
+
+def test_nearest_target_respects_the_bound_and_source():
+    free = jnp.ones((5, 12), bool)
+    target = jnp.zeros((5, 12), bool).at[2, 11].set(True)
+    assert not bool(paths.nearest_target(free, target, jnp.array([2, 0]), 10)[0])
+    found, cell, dist = paths.nearest_target(free, target, jnp.array([2, 0]), 11)
+    assert bool(found) and tuple(np.asarray(cell)) == (2, 11) and int(dist) == 11
+    # A target under the agent is at distance 0; ties go to the first cell in row-major order.
+    found, cell, dist = paths.nearest_target(free, target.at[2, 0].set(True), jnp.array([2, 0]), 11)
+    assert int(dist) == 0 and tuple(np.asarray(cell)) == (2, 0)
+    tie = jnp.zeros((5, 12), bool).at[3, 5].set(True).at[1, 5].set(True)
+    _, cell, dist = paths.nearest_target(free, tie, jnp.array([2, 5]), 11)
+    assert tuple(np.asarray(cell)) == (1, 5) and int(dist) == 1
+
+
+def _check_path(free, src, dst, path, length, dist):
+    n = int(length)
+    assert n == dist
+    cells = np.asarray(path)[: n + 1]
+    assert tuple(cells[0]) == tuple(src) and tuple(cells[-1]) == tuple(dst)
+    assert free[cells[:, 0], cells[:, 1]].all()
+    assert (np.abs(np.diff(cells, axis=0)).sum(axis=1) == 1).all()  # 4-connected steps
+    assert (np.asarray(path)[n + 1 :] == np.asarray(dst)).all()
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_shortest_path_is_connected_free_and_as_long_as_the_distance(seed):
+    free, src, rng = random_grids(seed)
+    dst = np.stack([rng.integers(0, SHAPE[0], len(free)), rng.integers(0, SHAPE[1], len(free))], 1).astype(
+        np.int32
+    )
+    path, length, found = path_of(jnp.asarray(free), jnp.asarray(src), jnp.asarray(dst), BOUND)
+    for i in range(len(free)):
+        dist = reference.bfs_distances(free[i], src[i])[tuple(dst[i])]
+        assert bool(found[i]) == (dist >= 0)
+        if dist >= 0:
+            _check_path(free[i], src[i], dst[i], path[i], length[i], dist)
+        else:
+            assert int(length[i]) == paths.UNREACHABLE
+
+
+def test_shortest_path_in_a_maze(mazes):
+    grid = mazes(51, count=1)[0]
+    free = grid == maps.FREE
+    a, b = (
+        np.asarray(maze.sample_free_cell(k, jnp.asarray(grid))) for k in jax.random.split(jax.random.key(9))
+    )
+    path, length, found = paths.shortest_path(jnp.asarray(free), jnp.asarray(a), jnp.asarray(b), 51 * 51)
+    assert bool(found)
+    _check_path(free, a, b, path, length, reference.bfs_distances(free, a)[tuple(b)])
+
+
+def test_local_distances_equal_bfs_inside_the_box(mazes):
+    grids = mazes(51, count=4, loop_fraction=0.3)
+    size, bound = 45, 80
+    local = jax.jit(jax.vmap(paths.local_distances, in_axes=(0, 0, None, None)), static_argnums=(2, 3))
+    src = np.asarray(
+        jax.vmap(maze.sample_free_cell)(jax.random.split(jax.random.key(1), 4), jnp.asarray(grids))
+    )
+    out = np.asarray(local(jnp.asarray(grids == maps.FREE), jnp.asarray(src), size, bound))
+    for grid, s, o in zip(grids, src, out):
+        box = np.asarray(maps.crop(jnp.asarray(grid == maps.FREE), jnp.asarray(s), size, False))
+        np.testing.assert_array_equal(o, reference.bfs_distances(box, (size // 2, size // 2), bound))
