@@ -56,8 +56,7 @@ class RayTable(NamedTuple):
     radius: int  # patch half-size: every crossed cell has |offset| <= radius
     cell: np.ndarray  # int32[R, M] flat index of the m-th cell of ray k in the patch
     valid: np.ndarray  # bool[R, M] False past the end of a ray
-    order: np.ndarray  # int32[R*M] permutation that sorts (ray, m) entries by patch cell
-    sorted_cell: np.ndarray  # int32[R*M] cell[...].ravel()[order]
+    occurrences: np.ndarray  # int32[P*P, K] entries (k*M + m) of each patch cell; R*M pads
 
 
 @functools.cache
@@ -73,18 +72,58 @@ def ray_table(num_rays: int = NUM_RAYS, max_range: int = MAX_RANGE) -> RayTable:
     m = max(len(cells) for cells in rays)
     cell = np.zeros((num_rays, m), np.int32)
     valid = np.zeros((num_rays, m), bool)
+    where: list[list[int]] = [[] for _ in range(side * side)]
     for k, cells in enumerate(rays):
         flat = [(r + radius) * side + (c + radius) for r, c in cells]
         cell[k, : len(flat)] = flat
         cell[k, len(flat) :] = flat[-1]
         valid[k, : len(flat)] = True
-    order = np.argsort(cell.ravel(), kind="stable").astype(np.int32)
-    return RayTable(radius, cell, valid, order, cell.ravel()[order])
+        for i, f in enumerate(flat):
+            if i > 0 or k == 0:  # the agent's own cell is always seen: keep one entry
+                where[f].append(k * m + i)
+    width = max(len(w) for w in where)
+    occurrences = np.full((side * side, width), num_rays * m, np.int32)
+    for f, w in enumerate(where):
+        occurrences[f, : len(w)] = w
+    return RayTable(radius, cell, valid, occurrences)
 
 
 def patch(truth: jax.Array, pos: jax.Array, radius: int) -> jax.Array:
     """The (2*radius+1)^2 patch of ``truth`` centred on ``pos``; outside the grid is WALL."""
     return crop(truth, pos, 2 * radius + 1, WALL)
+
+
+def _seen(local: jax.Array, table: RayTable) -> jax.Array:
+    """Which patch cells the rays reach: local int8[P*P, *batch] -> bool[P*P, *batch].
+
+    Batch axes come last, so every gather below moves whole rows of agents.
+    """
+    extra = (1,) * (local.ndim - 1)
+    wall = local[table.cell] == WALL  # [R, M, *batch]
+    blocked = jnp.zeros(wall[:, 0].shape, bool)
+    visible = []
+    for m in range(wall.shape[1]):  # a ray sees a cell unless a wall stands before it
+        visible.append(table.valid[:, m].reshape(-1, *extra) & ~blocked)
+        blocked = blocked | wall[:, m]
+    visible = jnp.stack(visible, axis=1).reshape(-1, *wall.shape[2:])
+    visible = jnp.concatenate([visible, jnp.zeros((1, *wall.shape[2:]), bool)])
+    return jnp.any(visible[table.occurrences], axis=1)
+
+
+@functools.cache
+def _seen_fn(num_rays: int, max_range: int):
+    """``_seen`` for one setting, with a batching rule that puts the agents on the last axis."""
+    table = ray_table(num_rays, max_range)
+
+    @jax.custom_batching.custom_vmap
+    def seen(local: jax.Array) -> jax.Array:  # int8[P*P] -> bool[P*P]
+        return _seen(local, table)
+
+    @seen.def_vmap
+    def _rule(axis_size, in_batched, local):  # local: [B, P*P]
+        return jnp.moveaxis(_seen(jnp.moveaxis(local, 0, -1), table), -1, 0), True
+
+    return seen
 
 
 def scan_patch(
@@ -94,21 +133,14 @@ def scan_patch(
 
     Returns int8[2p+1, 2p+1] with p = ``ray_table(num_rays, max_range).radius``: the ground-truth
     code (FREE or WALL) of every revealed cell and UNKNOWN elsewhere. Cells outside the grid
-    may show as WALL; ``reveal`` drops them.
+    may show as WALL; ``reveal`` drops them. Under ``jax.vmap`` the agents are moved to the
+    last axis (a custom batching rule), which makes the ray gathers contiguous.
     """
     table = ray_table(num_rays, max_range)
     side = 2 * table.radius + 1
     local = patch(truth, pos, table.radius).reshape(-1)
-    wall = local[table.cell] == WALL  # [R, M]
-    blocked = (jnp.cumsum(wall, axis=1) - wall) > 0  # a wall stands before this cell
-    visible = jnp.asarray(table.valid) & ~blocked
-    seen = jax.ops.segment_max(
-        visible.reshape(-1)[table.order].astype(jnp.int8),
-        jnp.asarray(table.sorted_cell),
-        num_segments=side * side,
-        indices_are_sorted=True,
-    )
-    return jnp.where(seen > 0, local, UNKNOWN).reshape(side, side).astype(CELL_DTYPE)
+    seen = _seen_fn(num_rays, max_range)(local)
+    return jnp.where(seen, local, UNKNOWN).reshape(side, side).astype(CELL_DTYPE)
 
 
 def _apply_patch(grid: jax.Array, codes: jax.Array, pos: jax.Array) -> jax.Array:

@@ -84,7 +84,64 @@ def _first_cell(words: jax.Array) -> jax.Array:
     return jnp.stack([i // nw, (i % nw) * 32 + col_in_word]).astype(jnp.int32)
 
 
-@functools.partial(jax.jit, static_argnames=("max_dist",))
+def _batched(core, num_out: int):
+    """Wrap ``core`` (arrays with a leading batch axis) as a per-item function whose
+    ``jax.vmap`` calls ``core`` on the whole batch.
+
+    A vmapped ``while_loop`` keeps every carried array of finished items with a select each
+    pass; the cores instead stop finished items by masking, so the batch rule skips that work.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def single(*args):
+        out = core(*(a[None] for a in args))
+        return tuple(o[0] for o in out)
+
+    @single.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(args, in_batched)]
+        return tuple(core(*args)), (True,) * num_out
+
+    return single
+
+
+def _items(flags: jax.Array, ndim: int = 2) -> jax.Array:
+    """Per-item flags bool[B] as all-ones / zero uint32 words, shaped to mask [B, H, nw]."""
+    return jnp.where(flags, _ONES, jnp.uint32(0)).reshape(-1, *(1,) * ndim)
+
+
+def _distances_core(free, source, max_dist: int):
+    b, h, w = free.shape
+    nbits = max(1, int(max_dist).bit_length())
+    passable = jax.vmap(pack)(free)
+    start = jax.vmap(_point, in_axes=(None, 0))((h, w), source) & passable
+    bit_of = jnp.arange(nbits, dtype=jnp.int32)
+
+    def cond(s):
+        d, _, _, _, alive = s
+        return (d < max_dist) & alive
+
+    def body(s):
+        d, front, seen, planes, _ = s
+        d = d + 1
+        new = jax.vmap(expand)(front) & passable & ~seen
+        mask = jnp.where(((d >> bit_of) & 1) == 1, _ONES, jnp.uint32(0))
+        planes = planes | (new[:, None] & mask[None, :, None, None])
+        return d, new, seen | new, planes, jnp.any(new != 0)
+
+    planes0 = jnp.zeros((b, nbits, h, num_words(w)), jnp.uint32)
+    init = (jnp.int32(0), start, start, planes0, jnp.any(start != 0))
+    _, _, seen, planes, _ = jax.lax.while_loop(cond, body, init)
+    bits = unpack(planes, w).astype(jnp.int32)
+    dist = jnp.sum(bits << bit_of[None, :, None, None], axis=1)
+    return (jnp.where(unpack(seen, w), dist, UNREACHABLE),)
+
+
+@functools.cache
+def _distances_fn(max_dist: int):
+    return jax.jit(_batched(lambda f, s: _distances_core(f, s, max_dist), 1))
+
+
 def bfs_distances(free: jax.Array, source: jax.Array, max_dist: int) -> jax.Array:
     """BFS distance from ``source`` to every cell, through 4-connected FREE cells.
 
@@ -95,31 +152,56 @@ def bfs_distances(free: jax.Array, source: jax.Array, max_dist: int) -> jax.Arra
     Returns:
       int32[H, W]: the distance, or UNREACHABLE (-1) where no path of length <= max_dist exists.
     """
-    h, w = free.shape
-    nbits = max(1, int(max_dist).bit_length())
-    passable = pack(free)
-    start = _point((h, w), source) & passable
-    bit_of = jnp.arange(nbits, dtype=jnp.int32)
+    return _distances_fn(int(max_dist))(free, jnp.asarray(source, jnp.int32))[0]
+
+
+def _nearest_core(free, target, source, max_dist: int):
+    b, h, w = free.shape
+    passable = jax.vmap(pack)(free)
+    goal = jax.vmap(pack)(target) & passable
+    start = jax.vmap(_point, in_axes=(None, 0))((h, w), source) & passable
+    hit0 = start & goal
+    found0 = jnp.any(hit0 != 0, axis=(1, 2))
 
     def cond(s):
-        d, front, _, _ = s
-        return (d < max_dist) & jnp.any(front != 0)
+        d, _, _, _, found, _, alive = s
+        return (d < max_dist) & jnp.any(alive & ~found)
 
     def body(s):
-        d, front, seen, planes = s
-        d = d + 1
-        new = expand(front) & passable & ~seen
-        mask = jnp.where(((d >> bit_of) & 1) == 1, _ONES, jnp.uint32(0))
-        return d, new, seen | new, planes | (new[None] & mask[:, None, None])
+        d, front, seen, hit, found, dist, _ = s
+        new = jax.vmap(expand)(front) & passable & ~seen
+        new_hit = new & goal
+        now = jnp.any(new_hit != 0, axis=(1, 2)) & ~found
+        # An item's first hit is kept; its later layers are ignored (cheaper than stopping it).
+        return (
+            d + 1,
+            new,
+            seen | new,
+            hit | (new_hit & _items(now)),
+            found | now,
+            jnp.where(now, d + 1, dist),
+            jnp.any(new != 0, axis=(1, 2)),
+        )
 
-    planes0 = jnp.zeros((nbits, h, num_words(w)), jnp.uint32)
-    _, _, seen, planes = jax.lax.while_loop(cond, body, (jnp.int32(0), start, start, planes0))
-    bits = unpack(planes, w).astype(jnp.int32)
-    dist = jnp.sum(bits << bit_of[:, None, None], axis=0)
-    return jnp.where(unpack(seen, w), dist, UNREACHABLE)
+    init = (
+        jnp.int32(0),
+        start,
+        start,
+        hit0,
+        found0,
+        jnp.where(found0, 0, UNREACHABLE).astype(jnp.int32),
+        jnp.any(start != 0, axis=(1, 2)),
+    )
+    _, _, _, hit, found, dist, _ = jax.lax.while_loop(cond, body, init)
+    cell = jnp.where(found[:, None], jax.vmap(_first_cell)(hit), source.astype(jnp.int32))
+    return found, cell, dist
 
 
-@functools.partial(jax.jit, static_argnames=("max_dist",))
+@functools.cache
+def _nearest_fn(max_dist: int):
+    return jax.jit(_batched(lambda f, t, s: _nearest_core(f, t, s, max_dist), 3))
+
+
 def nearest_target(
     free: jax.Array, target: jax.Array, source: jax.Array, max_dist: int
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -132,27 +214,68 @@ def nearest_target(
       (found bool, cell int32[2], dist int32). Among targets at the same distance the first in
       row-major order is returned. When none is reachable: (False, source, UNREACHABLE).
     """
-    h, w = free.shape
-    passable = pack(free)
-    goal = pack(target) & passable
-    start = _point((h, w), source) & passable
+    return _nearest_fn(int(max_dist))(free, target, jnp.asarray(source, jnp.int32))
+
+
+_MOVES = ((-1, 0), (0, -1), (0, 1), (1, 0))  # trace-back preference: up, left, right, down
+
+
+def _path_core(free, source, target, max_len: int):
+    b, h, w = free.shape
+    passable = jax.vmap(pack)(free)
+    start = jax.vmap(_point, in_axes=(None, 0))((h, w), source) & passable
+    goal = jax.vmap(_point, in_axes=(None, 0))((h, w), target) & passable
+    found0 = jnp.any(start & goal != 0, axis=(1, 2))
 
     def cond(s):
-        d, front, _, hit = s
-        return (d < max_dist) & jnp.any(front != 0) & ~jnp.any(hit != 0)
+        d, *_, alive = s
+        return (d < max_len) & alive
 
     def body(s):
-        d, front, seen, _ = s
-        new = expand(front) & passable & ~seen
-        return d + 1, new, seen | new, new & goal
+        d, front, seen, lo, hi, found, length, _ = s
+        d = d + 1
+        new = jax.vmap(expand)(front) & passable & ~seen
+        m = d % 3  # the layer index mod 3, in two bit planes
+        lo = lo | jnp.where(m == 1, new, jnp.uint32(0))
+        hi = hi | jnp.where(m == 2, new, jnp.uint32(0))
+        now = jnp.any(new & goal != 0, axis=(1, 2))
+        front = new & ~_items(found | now)  # an item stops once it reaches its target
+        alive = jnp.any(front != 0)
+        return d, front, seen | new, lo, hi, found | now, jnp.where(now, d, length), alive
 
-    d, _, _, hit = jax.lax.while_loop(cond, body, (jnp.int32(0), start, start, start & goal))
-    found = jnp.any(hit != 0)
-    cell = jnp.where(found, _first_cell(hit), source.astype(jnp.int32))
-    return found, cell, jnp.where(found, d, UNREACHABLE)
+    zeros = jnp.zeros_like(start)
+    front0 = start & ~_items(found0)
+    init = (jnp.int32(0), front0, start, zeros, zeros, found0, jnp.zeros(b, jnp.int32), jnp.any(front0 != 0))
+    _, _, seen, lo, hi, found, length, _ = jax.lax.while_loop(cond, body, init)
+    moves = jnp.array(_MOVES, jnp.int32)
+
+    def trace(seen, lo, hi, found, length, source, target):
+        def layer(cell):
+            return _get_bit(lo, cell).astype(jnp.int32) + 2 * _get_bit(hi, cell).astype(jnp.int32)
+
+        def back(i, s):
+            path, cell = s
+            step = length - i  # ``cell`` lies at distance ``step``: write it, move one closer
+            path = path.at[step].set(cell)
+            nbrs = cell[None] + moves
+            want = (step - 1) % 3
+            ok = jax.vmap(lambda c: _get_bit(seen, c) & (layer(c) == want))(nbrs)
+            return path, jnp.where(step > 0, nbrs[jnp.argmax(ok)], cell)
+
+        end = jnp.where(found, target, source).astype(jnp.int32)
+        path0 = jnp.broadcast_to(end, (max_len + 1, 2))
+        path, _ = jax.lax.fori_loop(0, jnp.where(found, length, 0) + 1, back, (path0, end))
+        return path
+
+    path = jax.vmap(trace)(seen, lo, hi, found, length, source, target)
+    return path, jnp.where(found, length, UNREACHABLE), found
 
 
-@functools.partial(jax.jit, static_argnames=("max_len",))
+@functools.cache
+def _path_fn(max_len: int):
+    return jax.jit(_batched(lambda f, s, t: _path_core(f, s, t, max_len), 3))
+
+
 def shortest_path(
     free: jax.Array, source: jax.Array, target: jax.Array, max_len: int
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -165,47 +288,8 @@ def shortest_path(
       length is UNREACHABLE and the path holds the source. Among shortest paths, the trace back
       from the target prefers the neighbour above, then left, right, below.
     """
-    h, w = free.shape
-    passable = pack(free)
-    start = _point((h, w), source) & passable
-    goal = _point((h, w), target) & passable
-
-    def cond(s):
-        d, front, seen, _, _ = s
-        return (d < max_len) & jnp.any(front != 0) & ~jnp.any(seen & goal != 0)
-
-    def body(s):
-        d, front, seen, lo, hi = s
-        d = d + 1
-        new = expand(front) & passable & ~seen
-        m = d % 3  # layer index mod 3, two bit planes
-        lo = lo | jnp.where(m == 1, new, jnp.uint32(0))
-        hi = hi | jnp.where(m == 2, new, jnp.uint32(0))
-        return d, new, seen | new, lo, hi
-
-    zeros = jnp.zeros_like(start)
-    d, _, seen, lo, hi = jax.lax.while_loop(cond, body, (jnp.int32(0), start, start, zeros, zeros))
-    found = jnp.any(seen & goal != 0)
-    length = jnp.where(found, d, 0)
-    moves = jnp.array([[-1, 0], [0, -1], [0, 1], [1, 0]], jnp.int32)
-
-    def layer(cell):
-        return _get_bit(lo, cell).astype(jnp.int32) + 2 * _get_bit(hi, cell).astype(jnp.int32)
-
-    def back(i, s):
-        path, cell = s
-        step = length - i  # ``cell`` is at distance ``step``; write it, then move one closer
-        path = path.at[step].set(cell)
-        nbrs = cell[None] + moves
-        want = (step - 1) % 3
-        ok = jax.vmap(lambda c: _get_bit(seen, c) & (layer(c) == want))(nbrs)
-        nxt = nbrs[jnp.argmax(ok)]
-        return path, jnp.where(step > 0, nxt, cell)
-
-    tgt = jnp.where(found, target, source).astype(jnp.int32)
-    path0 = jnp.broadcast_to(tgt, (max_len + 1, 2))
-    path, _ = jax.lax.fori_loop(0, length + 1, back, (path0, tgt))
-    return path, jnp.where(found, length, UNREACHABLE), found
+    src = jnp.asarray(source, jnp.int32)
+    return _path_fn(int(max_len))(free, src, jnp.asarray(target, jnp.int32))
 
 
 @functools.partial(jax.jit, static_argnames=("size", "max_dist"))
