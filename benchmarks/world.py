@@ -121,11 +121,20 @@ def bench_size(size: int, num: int, plain: int, repeats: int, seed: int) -> list
         time_jax(local, known_free, agents, repeats=repeats),
         time_python(plain_local, sub, repeats),
     )
+    t_plain = time_python(lambda i: reference.nearest_target(kf_np[i], front_np[i], ag_np[i]), sub, repeats)
     near = jax.jit(jax.vmap(lambda f, t, p: paths.nearest_target(f, t, p, size * size)))
+    row("bfs nearest frontier", time_jax(near, known_free, front, agents, repeats=repeats), t_plain)
+    near_lattice = jax.jit(jax.vmap(lambda f, t, p: paths.nearest_target_lattice(f, t, p, size * size)))
     row(
-        "bfs nearest frontier",
-        time_jax(near, known_free, front, agents, repeats=repeats),
-        time_python(lambda i: reference.nearest_target(kf_np[i], front_np[i], ag_np[i]), sub, repeats),
+        "bfs nearest frontier, lattice",
+        time_jax(near_lattice, known_free, front, agents, repeats=repeats),
+        t_plain,
+    )
+    dist = np.asarray(near(known_free, front, agents)[2])
+    rows[-1]["frontier_dist_mean"] = float(dist.mean())
+    rows[-1]["frontier_dist_max"] = int(dist.max())
+    print(
+        f"    nearest-frontier distance: mean {dist.mean():.0f}, max {dist.max()} (a batch waits for its max)"
     )
     free = grids == maps.FREE
     free_np = truth_np == maps.FREE

@@ -9,7 +9,10 @@ Distances are recovered without storing one integer per cell and pass: the layer
 bit-sliced (bit b of every distance in plane b); paths are traced back from ``d mod 3`` (a
 neighbour on a shortest path is exactly the one whose layer is ``d - 1 mod 3``).
 
-All functions are pure and vmap over their array arguments; bounds are static ints.
+All functions are pure and vmap over their array arguments; bounds are static ints. Under
+``jax.vmap`` a custom batching rule runs the whole batch in one loop with the items on the last
+axis (so XLA vectorises across items, not across the few words of a row) and stops finished
+items by masking rather than by the per-item selects a vmapped ``while_loop`` would add.
 """
 
 from __future__ import annotations
@@ -31,8 +34,8 @@ def num_words(width: int) -> int:
 
 
 def pack(mask: jax.Array) -> jax.Array:
-    """Pack bool[H, W] into uint32[H, ceil(W/32)]: column c is bit c % 32 of word c // 32."""
-    h, w = mask.shape[-2:]
+    """Pack bool[..., H, W] into uint32[..., H, ceil(W/32)]: column c is bit c % 32 of word c // 32."""
+    w = mask.shape[-1]
     nw = num_words(w)
     padded = jnp.pad(mask, [(0, 0)] * (mask.ndim - 1) + [(0, nw * 32 - w)])
     bits = padded.reshape(*mask.shape[:-1], nw, 32).astype(jnp.uint32)
@@ -45,19 +48,38 @@ def unpack(words: jax.Array, width: int) -> jax.Array:
     return bits.reshape(*words.shape[:-1], words.shape[-1] * 32)[..., :width].astype(bool)
 
 
+# Packed sets below are uint32[H, nw, *items]: rows on axis 0, words on axis 1.
+
+
+def _cols_up(x: jax.Array) -> jax.Array:
+    """Move every cell from column c to column c + 1."""
+    carry = jnp.concatenate([jnp.zeros_like(x[:, :1]), x[:, :-1]], axis=1) >> 31
+    return (x << 1) | carry
+
+
+def _cols_down(x: jax.Array) -> jax.Array:
+    """Move every cell from column c + 1 to column c."""
+    carry = jnp.concatenate([x[:, 1:], jnp.zeros_like(x[:, :1])], axis=1) << 31
+    return (x >> 1) | carry
+
+
+def _rows_up(x: jax.Array) -> jax.Array:
+    """Move every cell from row r + 1 to row r."""
+    return jnp.concatenate([x[1:], jnp.zeros_like(x[:1])], axis=0)
+
+
+def _rows_down(x: jax.Array) -> jax.Array:
+    """Move every cell from row r to row r + 1."""
+    return jnp.concatenate([jnp.zeros_like(x[:1]), x[:-1]], axis=0)
+
+
 def expand(front: jax.Array) -> jax.Array:
-    """Cells 4-adjacent to a packed set (uint32[H, nw]), the set itself included."""
-    zero_col = jnp.zeros_like(front[:, :1])
-    zero_row = jnp.zeros_like(front[:1])
-    from_left = (front << 1) | (jnp.concatenate([zero_col, front[:, :-1]], axis=1) >> 31)
-    from_right = (front >> 1) | (jnp.concatenate([front[:, 1:], zero_col], axis=1) << 31)
-    from_above = jnp.concatenate([zero_row, front[:-1]], axis=0)
-    from_below = jnp.concatenate([front[1:], zero_row], axis=0)
-    return front | from_left | from_right | from_above | from_below
+    """Cells 4-adjacent to a packed set (uint32[H, nw, ...]), the set itself included."""
+    return front | _cols_up(front) | _cols_down(front) | _rows_up(front) | _rows_down(front)
 
 
 def _point(shape: tuple[int, int], cell: jax.Array) -> jax.Array:
-    """Packed set holding one cell (empty if the cell lies off the grid)."""
+    """Packed set uint32[H, nw] holding one cell (empty if the cell lies off the grid)."""
     h, w = shape
     inside = (cell[0] >= 0) & (cell[0] < h) & (cell[1] >= 0) & (cell[1] < w)
     words = jnp.zeros((h, num_words(w)), jnp.uint32)
@@ -65,7 +87,13 @@ def _point(shape: tuple[int, int], cell: jax.Array) -> jax.Array:
     return words.at[jnp.clip(cell[0], 0, h - 1), jnp.clip(cell[1], 0, w - 1) // 32].set(bit)
 
 
+def _points(shape: tuple[int, int], cells: jax.Array) -> jax.Array:
+    """One cell per item: int32[B, 2] -> uint32[H, nw, B]."""
+    return jnp.moveaxis(jax.vmap(_point, in_axes=(None, 0))(shape, cells), 0, -1)
+
+
 def _get_bit(words: jax.Array, cell: jax.Array) -> jax.Array:
+    """Whether ``cell`` is in a packed set uint32[H, nw] (False off the grid)."""
     h = words.shape[0]
     w = words.shape[1] * 32
     inside = (cell[0] >= 0) & (cell[0] < h) & (cell[1] >= 0) & (cell[1] < w)
@@ -74,7 +102,7 @@ def _get_bit(words: jax.Array, cell: jax.Array) -> jax.Array:
 
 
 def _first_cell(words: jax.Array) -> jax.Array:
-    """Row-major first set cell of a non-empty packed set, int32[2]."""
+    """Row-major first cell of a packed set uint32[H, nw], int32[2] (garbage if empty)."""
     nw = words.shape[1]
     flat = words.reshape(-1)
     i = jnp.argmax(flat != 0)
@@ -84,13 +112,41 @@ def _first_cell(words: jax.Array) -> jax.Array:
     return jnp.stack([i // nw, (i % nw) * 32 + col_in_word]).astype(jnp.int32)
 
 
+def _first_cells(words: jax.Array) -> jax.Array:
+    """_first_cell per item: uint32[H, nw, B] -> int32[B, 2]."""
+    return jax.vmap(_first_cell)(jnp.moveaxis(words, -1, 0))
+
+
+def _packed(mask: jax.Array) -> jax.Array:
+    """bool[B, H, W] -> uint32[H, nw, B]."""
+    return jnp.moveaxis(pack(mask), 0, -1)
+
+
+def _items(flags: jax.Array) -> jax.Array:
+    """Per-item flags bool[B] as all-ones / zero words shaped [1, 1, B]."""
+    return jnp.where(flags, _ONES, jnp.uint32(0))[None, None, :]
+
+
+def _fold_or(x: jax.Array, axis: int) -> jax.Array:
+    """OR-reduce ``axis`` by halving (element-wise ops vectorise across items; XLA's CPU
+    reductions over leading axes were several times slower here)."""
+    while x.shape[axis] > 1:
+        k = x.shape[axis] // 2
+        lo = jax.lax.slice_in_dim(x, 0, k, axis=axis)
+        hi = jax.lax.slice_in_dim(x, k, 2 * k, axis=axis)
+        rest = jax.lax.slice_in_dim(x, 2 * k, x.shape[axis], axis=axis)
+        x = jnp.concatenate([lo | hi, rest], axis=axis)
+    return jnp.squeeze(x, axis)
+
+
+def _nonempty(x: jax.Array) -> jax.Array:
+    """Per item: does the packed set uint32[H, nw, B] hold a cell? bool[B]."""
+    return _fold_or(_fold_or(x, 1), 0) != 0
+
+
 def _batched(core, num_out: int):
     """Wrap ``core`` (arrays with a leading batch axis) as a per-item function whose
-    ``jax.vmap`` calls ``core`` on the whole batch.
-
-    A vmapped ``while_loop`` keeps every carried array of finished items with a select each
-    pass; the cores instead stop finished items by masking, so the batch rule skips that work.
-    """
+    ``jax.vmap`` calls ``core`` on the whole batch at once."""
 
     @jax.custom_batching.custom_vmap
     def single(*args):
@@ -105,16 +161,14 @@ def _batched(core, num_out: int):
     return single
 
 
-def _items(flags: jax.Array, ndim: int = 2) -> jax.Array:
-    """Per-item flags bool[B] as all-ones / zero uint32 words, shaped to mask [B, H, nw]."""
-    return jnp.where(flags, _ONES, jnp.uint32(0)).reshape(-1, *(1,) * ndim)
+# --------------------------------------------------------------------------- distance field
 
 
 def _distances_core(free, source, max_dist: int):
     b, h, w = free.shape
     nbits = max(1, int(max_dist).bit_length())
-    passable = jax.vmap(pack)(free)
-    start = jax.vmap(_point, in_axes=(None, 0))((h, w), source) & passable
+    passable = _packed(free)
+    start = _points((h, w), source) & passable
     bit_of = jnp.arange(nbits, dtype=jnp.int32)
 
     def cond(s):
@@ -124,17 +178,17 @@ def _distances_core(free, source, max_dist: int):
     def body(s):
         d, front, seen, planes, _ = s
         d = d + 1
-        new = jax.vmap(expand)(front) & passable & ~seen
+        new = expand(front) & passable & ~seen
         mask = jnp.where(((d >> bit_of) & 1) == 1, _ONES, jnp.uint32(0))
-        planes = planes | (new[:, None] & mask[None, :, None, None])
-        return d, new, seen | new, planes, jnp.any(new != 0)
+        planes = planes | (new[None] & mask[:, None, None, None])
+        return d, new, seen | new, planes, jnp.any(_nonempty(new))
 
-    planes0 = jnp.zeros((b, nbits, h, num_words(w)), jnp.uint32)
-    init = (jnp.int32(0), start, start, planes0, jnp.any(start != 0))
+    planes0 = jnp.zeros((nbits, *start.shape), jnp.uint32)
+    init = (jnp.int32(0), start, start, planes0, jnp.any(_nonempty(start)))
     _, _, seen, planes, _ = jax.lax.while_loop(cond, body, init)
-    bits = unpack(planes, w).astype(jnp.int32)
+    bits = unpack(jnp.moveaxis(planes, -1, 0), w).astype(jnp.int32)  # [B, nbits, H, W]
     dist = jnp.sum(bits << bit_of[None, :, None, None], axis=1)
-    return (jnp.where(unpack(seen, w), dist, UNREACHABLE),)
+    return (jnp.where(unpack(jnp.moveaxis(seen, -1, 0), w), dist, UNREACHABLE),)
 
 
 @functools.cache
@@ -155,13 +209,29 @@ def bfs_distances(free: jax.Array, source: jax.Array, max_dist: int) -> jax.Arra
     return _distances_fn(int(max_dist))(free, jnp.asarray(source, jnp.int32))[0]
 
 
+@functools.partial(jax.jit, static_argnames=("size", "max_dist"))
+def local_distances(free: jax.Array, source: jax.Array, size: int, max_dist: int) -> jax.Array:
+    """BFS distances inside the ``size`` x ``size`` box centred on ``source`` (size odd).
+
+    Paths may only use FREE cells inside the box (the box is the search region); cells outside
+    the grid are not passable. Returns int32[size, size], UNREACHABLE (-1) where none of length
+    <= max_dist exists. Cheap: the box, not the grid, sets the cost of each BFS pass.
+    """
+    box = crop(free, source, size, False)
+    centre = jnp.array([size // 2, size // 2], jnp.int32)
+    return bfs_distances(box, centre, max_dist)
+
+
+# --------------------------------------------------------------------------- nearest target
+
+
 def _nearest_core(free, target, source, max_dist: int):
     b, h, w = free.shape
-    passable = jax.vmap(pack)(free)
-    goal = jax.vmap(pack)(target) & passable
-    start = jax.vmap(_point, in_axes=(None, 0))((h, w), source) & passable
+    passable = _packed(free)
+    goal = _packed(target) & passable
+    start = _points((h, w), source) & passable
     hit0 = start & goal
-    found0 = jnp.any(hit0 != 0, axis=(1, 2))
+    found0 = _nonempty(hit0)
 
     def cond(s):
         d, _, _, _, found, _, alive = s
@@ -169,9 +239,9 @@ def _nearest_core(free, target, source, max_dist: int):
 
     def body(s):
         d, front, seen, hit, found, dist, _ = s
-        new = jax.vmap(expand)(front) & passable & ~seen
+        new = expand(front) & passable & ~seen
         new_hit = new & goal
-        now = jnp.any(new_hit != 0, axis=(1, 2)) & ~found
+        now = _nonempty(new_hit) & ~found
         # An item's first hit is kept; its later layers are ignored (cheaper than stopping it).
         return (
             d + 1,
@@ -180,20 +250,13 @@ def _nearest_core(free, target, source, max_dist: int):
             hit | (new_hit & _items(now)),
             found | now,
             jnp.where(now, d + 1, dist),
-            jnp.any(new != 0, axis=(1, 2)),
+            _nonempty(new),
         )
 
-    init = (
-        jnp.int32(0),
-        start,
-        start,
-        hit0,
-        found0,
-        jnp.where(found0, 0, UNREACHABLE).astype(jnp.int32),
-        jnp.any(start != 0, axis=(1, 2)),
-    )
+    dist0 = jnp.where(found0, 0, UNREACHABLE).astype(jnp.int32)
+    init = (jnp.int32(0), start, start, hit0, found0, dist0, _nonempty(start))
     _, _, _, hit, found, dist, _ = jax.lax.while_loop(cond, body, init)
-    cell = jnp.where(found[:, None], jax.vmap(_first_cell)(hit), source.astype(jnp.int32))
+    cell = jnp.where(found[:, None], _first_cells(hit), source)
     return found, cell, dist
 
 
@@ -217,15 +280,17 @@ def nearest_target(
     return _nearest_fn(int(max_dist))(free, target, jnp.asarray(source, jnp.int32))
 
 
+# --------------------------------------------------------------------------- shortest path
+
 _MOVES = ((-1, 0), (0, -1), (0, 1), (1, 0))  # trace-back preference: up, left, right, down
 
 
 def _path_core(free, source, target, max_len: int):
     b, h, w = free.shape
-    passable = jax.vmap(pack)(free)
-    start = jax.vmap(_point, in_axes=(None, 0))((h, w), source) & passable
-    goal = jax.vmap(_point, in_axes=(None, 0))((h, w), target) & passable
-    found0 = jnp.any(start & goal != 0, axis=(1, 2))
+    passable = _packed(free)
+    start = _points((h, w), source) & passable
+    goal = _points((h, w), target) & passable
+    found0 = _nonempty(start & goal)
 
     def cond(s):
         d, *_, alive = s
@@ -234,18 +299,26 @@ def _path_core(free, source, target, max_len: int):
     def body(s):
         d, front, seen, lo, hi, found, length, _ = s
         d = d + 1
-        new = jax.vmap(expand)(front) & passable & ~seen
+        new = expand(front) & passable & ~seen
         m = d % 3  # the layer index mod 3, in two bit planes
         lo = lo | jnp.where(m == 1, new, jnp.uint32(0))
         hi = hi | jnp.where(m == 2, new, jnp.uint32(0))
-        now = jnp.any(new & goal != 0, axis=(1, 2))
+        now = _nonempty(new & goal)
         front = new & ~_items(found | now)  # an item stops once it reaches its target
-        alive = jnp.any(front != 0)
-        return d, front, seen | new, lo, hi, found | now, jnp.where(now, d, length), alive
+        return d, front, seen | new, lo, hi, found | now, jnp.where(now, d, length), jnp.any(_nonempty(front))
 
     zeros = jnp.zeros_like(start)
     front0 = start & ~_items(found0)
-    init = (jnp.int32(0), front0, start, zeros, zeros, found0, jnp.zeros(b, jnp.int32), jnp.any(front0 != 0))
+    init = (
+        jnp.int32(0),
+        front0,
+        start,
+        zeros,
+        zeros,
+        found0,
+        jnp.zeros(b, jnp.int32),
+        jnp.any(_nonempty(front0)),
+    )
     _, _, seen, lo, hi, found, length, _ = jax.lax.while_loop(cond, body, init)
     moves = jnp.array(_MOVES, jnp.int32)
 
@@ -262,12 +335,13 @@ def _path_core(free, source, target, max_len: int):
             ok = jax.vmap(lambda c: _get_bit(seen, c) & (layer(c) == want))(nbrs)
             return path, jnp.where(step > 0, nbrs[jnp.argmax(ok)], cell)
 
-        end = jnp.where(found, target, source).astype(jnp.int32)
+        end = jnp.where(found, target, source)
         path0 = jnp.broadcast_to(end, (max_len + 1, 2))
         path, _ = jax.lax.fori_loop(0, jnp.where(found, length, 0) + 1, back, (path0, end))
         return path
 
-    path = jax.vmap(trace)(seen, lo, hi, found, length, source, target)
+    first = lambda x: jnp.moveaxis(x, -1, 0)
+    path = jax.vmap(trace)(first(seen), first(lo), first(hi), found, length, source, target)
     return path, jnp.where(found, length, UNREACHABLE), found
 
 
@@ -292,14 +366,128 @@ def shortest_path(
     return _path_fn(int(max_len))(free, src, jnp.asarray(target, jnp.int32))
 
 
-@functools.partial(jax.jit, static_argnames=("size", "max_dist"))
-def local_distances(free: jax.Array, source: jax.Array, size: int, max_dist: int) -> jax.Array:
-    """BFS distances inside the ``size`` x ``size`` box centred on ``source`` (size odd).
+# --------------------------------------------------------------------------- lattice mazes
+#
+# In a maze of corridor width 1 and wall thickness 1 (the default), FREE cells sit on a
+# lattice: maze cells ("nodes") at odd (row, col), the openings between them at (odd, even) or
+# (even, odd), and the cells at (even, even) are always WALL. A FREE path alternates node,
+# opening, node, so the grid distance between nodes is twice their distance in the node graph.
+# Searching the node graph is exact and costs a quarter of the cells per pass and half the
+# passes. Openings need no search of their own: one is reached one step after the first of its
+# two nodes, so a target opening next to the layer at distance d lies at distance d + 1, and
+# one next to an earlier layer would have ended the search there.
 
-    Paths may only use FREE cells inside the box (the box is the search region); cells outside
-    the grid are not passable. Returns int32[size, size], UNREACHABLE (-1) where none of length
-    <= max_dist exists. Cheap: the box, not the grid, sets the cost of each BFS pass.
+
+def _lattice_nearest_core(free, target, source, max_dist: int):
+    b, h, w = free.shape
+    nr, nc = (h - 1) // 2, (w - 1) // 2
+    target = target & free
+
+    def nodes(x):
+        return x[:, 1 : 2 * nr : 2, 1 : 2 * nc : 2]
+
+    def pad(x):  # to the node grid's shape: row i / bit j names the opening after node (i, j)
+        return jnp.pad(x, ((0, 0), (0, nr - x.shape[1]), (0, nc - x.shape[2])))
+
+    def h_openings(x):  # between node (i, j) and (i, j + 1)
+        return pad(x[:, 1 : 2 * nr : 2, 2 : 2 * nc - 1 : 2])
+
+    def v_openings(x):  # between node (i, j) and (i + 1, j)
+        return pad(x[:, 2 : 2 * nr - 1 : 2, 1 : 2 * nc : 2])
+
+    node_free = nodes(free)
+    right_ok = h_openings(free) & node_free & jnp.pad(node_free[:, :, 1:], ((0, 0), (0, 0), (0, 1)))
+    down_ok = v_openings(free) & node_free & jnp.pad(node_free[:, 1:], ((0, 0), (0, 1), (0, 0)))
+    p_right, p_down = _packed(right_ok), _packed(down_ok)
+    t_node, t_h, t_v = _packed(nodes(target)), _packed(h_openings(target)), _packed(v_openings(target))
+
+    sr, sc = source[:, 0], source[:, 1]
+    rows, cols = jnp.clip(sr, 0, h - 1), jnp.clip(sc, 0, w - 1)
+    on_grid = (sr >= 0) & (sr < h) & (sc >= 0) & (sc < w)
+    src_free = on_grid & free[jnp.arange(b), rows, cols]
+    is_node = (sr % 2 == 1) & (sc % 2 == 1)
+    is_h, is_v = (sr % 2 == 1) & (sc % 2 == 0), (sr % 2 == 0) & (sc % 2 == 1)
+    base = jnp.where(is_node, 0, 1)  # grid distance of the first node layer
+    i1 = jnp.where(is_v, sr // 2 - 1, (sr - 1) // 2)  # the node at, or above / left of, the source
+    j1 = jnp.where(is_h, sc // 2 - 1, (sc - 1) // 2)
+    i2, j2 = i1 + is_v, j1 + is_h  # the other end of an opening (the node itself for a node)
+
+    def node_set(i, j):
+        return _points((nr, nc), jnp.stack([jnp.where(src_free, i, -1), j], -1))
+
+    start = (node_set(i1, j1) | node_set(i2, j2)) & _packed(node_free)
+    found0 = src_free & target[jnp.arange(b), rows, cols]
+
+    def beside_h(x):  # horizontal openings next to a node set
+        return x | _cols_down(x)
+
+    def beside_v(x):  # vertical openings next to a node set
+        return x | _rows_up(x)
+
+    def step(front):
+        right = _cols_up(front & p_right)
+        left = _cols_down(front) & p_right
+        down = _rows_down(front & p_down)
+        up = _rows_up(front) & p_down
+        return right | left | down | up
+
+    def cond(s):
+        k, _, _, _, _, _, found, _, _, alive = s
+        return jnp.any(alive & ~found) & (2 * k <= max_dist)
+
+    def body(s):
+        # ``front``: the nodes at grid distance base + 2k.
+        k, front, seen, hit_n, hit_h, hit_v, found, dist, kind, _ = s
+        d_node = base + 2 * k
+        new_n = front & t_node
+        now_n = _nonempty(new_n) & ~found & (d_node <= max_dist)
+        found = found | now_n
+        new_h, new_v = beside_h(front) & t_h, beside_v(front) & t_v
+        now_o = _nonempty(new_h | new_v) & ~found & (d_node + 1 <= max_dist)
+        found = found | now_o
+        nxt = step(front) & ~seen
+        return (
+            k + 1,
+            nxt,
+            seen | nxt,
+            hit_n | (new_n & _items(now_n)),
+            hit_h | (new_h & _items(now_o)),
+            hit_v | (new_v & _items(now_o)),
+            found,
+            jnp.where(now_n, d_node, jnp.where(now_o, d_node + 1, dist)),
+            jnp.where(now_n, 1, jnp.where(now_o, 2, kind)),
+            _nonempty(nxt),
+        )
+
+    zeros = jnp.zeros_like(start)
+    dist0 = jnp.where(found0, 0, UNREACHABLE).astype(jnp.int32)
+    kind0 = jnp.zeros(b, jnp.int32)  # what was hit: 0 the source itself, 1 a node, 2 an opening
+    init = (jnp.int32(0), start, start, zeros, zeros, zeros, found0, dist0, kind0, _nonempty(start))
+    _, _, _, hit_n, hit_h, hit_v, found, dist, kind, _ = jax.lax.while_loop(cond, body, init)
+
+    node_cell = _first_cells(hit_n) * 2 + 1
+    h_cell = _first_cells(hit_h) * 2 + jnp.array([1, 2])
+    v_cell = _first_cells(hit_v) * 2 + jnp.array([2, 1])
+    h_key = jnp.where(_nonempty(hit_h), h_cell[:, 0] * w + h_cell[:, 1], h * w)
+    v_key = jnp.where(_nonempty(hit_v), v_cell[:, 0] * w + v_cell[:, 1], h * w)
+    open_cell = jnp.where((h_key <= v_key)[:, None], h_cell, v_cell)
+    cell = jnp.where((kind == 1)[:, None], node_cell, jnp.where((kind == 2)[:, None], open_cell, source))
+    return found, jnp.where(found[:, None], cell, source), dist
+
+
+@functools.cache
+def _lattice_nearest_fn(max_dist: int):
+    return jax.jit(_batched(lambda f, t, s: _lattice_nearest_core(f, t, s, max_dist), 3))
+
+
+def nearest_target_lattice(
+    free: jax.Array, target: jax.Array, source: jax.Array, max_dist: int
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``nearest_target`` on a maze of corridor width 1 and wall thickness 1, searching the
+    graph of maze cells.
+
+    Exact when ``free`` has no FREE cell at an (even row, even column), which holds for any
+    map of a ``maze.generate(..., width=1, thickness=1)`` maze. Same arguments and results as
+    ``nearest_target``; each pass covers a quarter of the cells and half the distance.
     """
-    box = crop(free, source, size, False)
-    centre = jnp.array([size // 2, size // 2], jnp.int32)
-    return bfs_distances(box, centre, max_dist)
+    return _lattice_nearest_fn(int(max_dist))(free, target, jnp.asarray(source, jnp.int32))

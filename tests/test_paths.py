@@ -159,3 +159,36 @@ def test_local_distances_equal_bfs_inside_the_box(mazes):
     for grid, s, o in zip(grids, src, out):
         box = np.asarray(maps.crop(jnp.asarray(grid == maps.FREE), jnp.asarray(s), size, False))
         np.testing.assert_array_equal(o, reference.bfs_distances(box, (size // 2, size // 2), bound))
+
+
+lattice_nearest = jax.jit(jax.vmap(paths.nearest_target_lattice, in_axes=(0, 0, 0, None)), static_argnums=3)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([15, 16, 51]), st.sampled_from([0.0, 0.3]))
+def test_lattice_nearest_target_equals_a_deque_bfs(seed, size, loops):
+    """The maze-cell search gives exactly the plain BFS answer, sources on openings included."""
+    rng = np.random.default_rng(seed)
+    count = 8
+    grids = np.asarray(
+        maze.generate_batch(jax.random.split(jax.random.key(seed), count), size, loop_fraction=loops)
+    )
+    known = np.where(rng.random(grids.shape) < rng.uniform(0.3, 0.95), grids, maps.UNKNOWN).astype(np.int8)
+    free = known == maps.FREE
+    for i in range(count):  # every map needs a known FREE cell to stand on
+        if not free[i].any():
+            r, c = np.argwhere(grids[i] == maps.FREE)[0]
+            known[i, r, c], free[i, r, c] = maps.FREE, True
+    target = np.array(jax.vmap(maps.frontier)(jnp.asarray(known)))
+    if rng.random() < 0.3:
+        target |= rng.random(target.shape) < 0.02  # arbitrary targets too
+    src = np.stack([np.argwhere(f)[rng.integers(len(np.argwhere(f)))] for f in free]).astype(np.int32)
+    for bound in (size * size, int(rng.integers(0, 12))):
+        out = [
+            np.asarray(x)
+            for x in lattice_nearest(jnp.asarray(free), jnp.asarray(target), jnp.asarray(src), bound)
+        ]
+        for i in range(count):
+            ref_found, ref_cell, ref_dist = reference.nearest_target(free[i], target[i], src[i], bound)
+            assert (bool(out[0][i]), int(out[2][i])) == (ref_found, ref_dist)
+            assert tuple(out[1][i]) == (ref_cell if ref_found else tuple(src[i]))
