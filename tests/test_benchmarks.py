@@ -7,7 +7,9 @@ from benchmarks import world
 
 def test_world_benchmark_writes_json(tmp_path):
     out = tmp_path / "world.json"
-    assert world.main(["--sizes", "15", "--num", "4", "--plain", "2", "--repeats", "1", "--out", str(out)]) == 0
+    assert (
+        world.main(["--sizes", "15", "--num", "4", "--plain", "2", "--repeats", "1", "--out", str(out)]) == 0
+    )
     payload = json.loads(out.read_text())
     items = {r["item"] for r in payload["rows"]}
     assert {"maze generation", "lidar scan (patch)", "bfs nearest frontier, lattice"} <= items

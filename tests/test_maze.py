@@ -135,3 +135,11 @@ def test_sample_free_cell_is_free_and_spread(mazes):
     )
     assert (np.asarray(grid)[cells[:, 0], cells[:, 1]] == maps.FREE).all()
     assert len({tuple(c) for c in cells}) > 100  # 421 free cells: far from a constant
+
+
+def test_generate_does_not_retrace_across_keys_and_loop_fractions():
+    maze.generate(jax.random.key(0), 15)
+    before = maze._generate._cache_size()
+    for seed, fraction in [(1, 0.0), (2, 0.5), (3, 1.0)]:
+        maze.generate(jax.random.key(seed), 15, loop_fraction=fraction)
+    assert maze._generate._cache_size() == before

@@ -192,3 +192,24 @@ def test_lattice_nearest_target_equals_a_deque_bfs(seed, size, loops):
             ref_found, ref_cell, ref_dist = reference.nearest_target(free[i], target[i], src[i], bound)
             assert (bool(out[0][i]), int(out[2][i])) == (ref_found, ref_dist)
             assert tuple(out[1][i]) == (ref_cell if ref_found else tuple(src[i]))
+
+
+def test_queries_do_not_retrace():
+    import chex
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def query(free, target, src):
+        return paths.nearest_target(free, target, src, 30), paths.shortest_path(free, src, src, 30)
+
+    free, src, rng = random_grids(3)
+    for i in range(4):
+        target = jnp.asarray(rng.random(free.shape[1:]) < 0.1)
+        query(jnp.asarray(free[i]), target, jnp.asarray(src[i]))
+    fn = paths._nearest_fn(30)
+    paths.nearest_target(jnp.asarray(free[0]), jnp.asarray(free[0]), jnp.asarray(src[0]), 30)
+    before = fn._cache_size()
+    assert before >= 1
+    for i in range(4):
+        paths.nearest_target(jnp.asarray(free[i]), jnp.asarray(free[i]), jnp.asarray(src[i]), 30)
+    assert fn._cache_size() == before  # same shapes, same compiled function
