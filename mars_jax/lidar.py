@@ -178,6 +178,7 @@ def reveal_path(
     stride: int = 1,
     num_rays: int = NUM_RAYS,
     max_range: int = MAX_RANGE,
+    include_start: bool = True,
 ) -> jax.Array:
     """``grid`` with the scans along a path merged in.
 
@@ -185,13 +186,18 @@ def reveal_path(
       path: int32[P, 2] cells in order; entries past ``length`` are ignored.
       length: int32 number of steps; the path's cells are path[0..length].
       stride: scan at every ``stride``-th cell of the path; the last cell is always scanned.
+      include_start: scan at path[0] too (a moving agent already scanned there on arrival).
+    The loop runs ``length`` scans (the longest path of a batch, under vmap).
     """
     if stride < 1:
         raise ValueError(f"LiDAR path stride must be at least 1, got {stride}")
+    length = jnp.minimum(length, path.shape[0] - 1)
 
-    def body(i, g):
-        on_path = (i <= length) & ((i % stride == 0) | (i == length))
+    def body(s):
+        i, g = s
+        here = (i % stride == 0) | (i == length)
         codes = scan_patch(truth, path[i], num_rays, max_range)
-        return _apply_patch(g, jnp.where(on_path, codes, UNKNOWN).astype(CELL_DTYPE), path[i])
+        return i + 1, _apply_patch(g, jnp.where(here, codes, UNKNOWN).astype(CELL_DTYPE), path[i])
 
-    return jax.lax.fori_loop(0, path.shape[0], body, grid)
+    start = jnp.where(include_start, 0, 1)
+    return jax.lax.while_loop(lambda s: s[0] <= length, body, (start, grid))[1]

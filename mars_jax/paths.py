@@ -285,41 +285,41 @@ def nearest_target(
 _MOVES = ((-1, 0), (0, -1), (0, 1), (1, 0))  # trace-back preference: up, left, right, down
 
 
-def _path_core(free, source, target, max_len: int):
+def _path_core(free, source, goal_mask, max_len: int, keep: int | None = None):
+    """Shortest path from ``source`` to the nearest cell of ``goal_mask`` (row-major ties).
+    The search goes up to ``max_len`` steps; the first ``keep`` steps of the path are returned."""
+    keep = max_len if keep is None else keep
     b, h, w = free.shape
     passable = _packed(free)
+    goal = _packed(goal_mask) & passable
     start = _points((h, w), source) & passable
-    goal = _points((h, w), target) & passable
-    found0 = _nonempty(start & goal)
+    hit0 = start & goal
+    found0 = _nonempty(hit0)
 
     def cond(s):
         d, *_, alive = s
         return (d < max_len) & alive
 
     def body(s):
-        d, front, seen, lo, hi, found, length, _ = s
+        d, front, seen, lo, hi, hit, found, length, _ = s
         d = d + 1
         new = expand(front) & passable & ~seen
         m = d % 3  # the layer index mod 3, in two bit planes
         lo = lo | jnp.where(m == 1, new, jnp.uint32(0))
         hi = hi | jnp.where(m == 2, new, jnp.uint32(0))
-        now = _nonempty(new & goal)
-        front = new & ~_items(found | now)  # an item stops once it reaches its target
-        return d, front, seen | new, lo, hi, found | now, jnp.where(now, d, length), jnp.any(_nonempty(front))
+        new_hit = new & goal
+        now = _nonempty(new_hit) & ~found
+        hit = hit | (new_hit & _items(now))
+        found = found | now
+        front = new & ~_items(found)  # an item stops once it reaches a goal
+        return d, front, seen | new, lo, hi, hit, found, jnp.where(now, d, length), jnp.any(_nonempty(front))
 
     zeros = jnp.zeros_like(start)
     front0 = start & ~_items(found0)
-    init = (
-        jnp.int32(0),
-        front0,
-        start,
-        zeros,
-        zeros,
-        found0,
-        jnp.zeros(b, jnp.int32),
-        jnp.any(_nonempty(front0)),
-    )
-    _, _, seen, lo, hi, found, length, _ = jax.lax.while_loop(cond, body, init)
+    alive0 = jnp.any(_nonempty(front0))
+    init = (jnp.int32(0), front0, start, zeros, zeros, hit0, found0, jnp.zeros(b, jnp.int32), alive0)
+    _, _, seen, lo, hi, hit, found, length, _ = jax.lax.while_loop(cond, body, init)
+    target = jnp.where(found[:, None], _first_cells(hit), source)
     moves = jnp.array(_MOVES, jnp.int32)
 
     def trace(seen, lo, hi, found, length, source, target):
@@ -329,15 +329,14 @@ def _path_core(free, source, target, max_len: int):
         def back(i, s):
             path, cell = s
             step = length - i  # ``cell`` lies at distance ``step``: write it, move one closer
-            path = path.at[step].set(cell)
+            path = path.at[step].set(cell, mode="drop")
             nbrs = cell[None] + moves
             want = (step - 1) % 3
             ok = jax.vmap(lambda c: _get_bit(seen, c) & (layer(c) == want))(nbrs)
             return path, jnp.where(step > 0, nbrs[jnp.argmax(ok)], cell)
 
-        end = jnp.where(found, target, source)
-        path0 = jnp.broadcast_to(end, (max_len + 1, 2))
-        path, _ = jax.lax.fori_loop(0, jnp.where(found, length, 0) + 1, back, (path0, end))
+        path0 = jnp.broadcast_to(target, (keep + 1, 2))
+        path, _ = jax.lax.fori_loop(0, jnp.where(found, length, 0) + 1, back, (path0, target))
         return path
 
     first = lambda x: jnp.moveaxis(x, -1, 0)
@@ -346,8 +345,8 @@ def _path_core(free, source, target, max_len: int):
 
 
 @functools.cache
-def _path_fn(max_len: int):
-    return jax.jit(_batched(lambda f, s, t: _path_core(f, s, t, max_len), 3))
+def _path_fn(max_len: int, keep: int | None = None):
+    return jax.jit(_batched(lambda f, s, g: _path_core(f, s, g, max_len, keep), 3))
 
 
 def shortest_path(
@@ -362,8 +361,53 @@ def shortest_path(
       length is UNREACHABLE and the path holds the source. Among shortest paths, the trace back
       from the target prefers the neighbour above, then left, right, below.
     """
-    src = jnp.asarray(source, jnp.int32)
-    return _path_fn(int(max_len))(free, src, jnp.asarray(target, jnp.int32))
+    target = jnp.asarray(target, jnp.int32)
+    h, w = free.shape
+    goal = (jnp.arange(h)[:, None] == target[0]) & (jnp.arange(w)[None, :] == target[1])
+    return _path_fn(int(max_len))(free, jnp.asarray(source, jnp.int32), goal)
+
+
+def nearest_path(
+    free: jax.Array, target: jax.Array, source: jax.Array, max_len: int, keep: int | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """A shortest path to the nearest ``target`` cell (``nearest_target``'s cell): one search.
+
+    Returns (path int32[keep + 1, 2], length int32, found bool) as ``shortest_path``, with
+    ``keep`` (default ``max_len``) bounding the steps returned: when ``length > keep`` only the
+    first ``keep + 1`` cells of the path come back (the search itself still goes to
+    ``max_len``), else ``path[length]`` is the target ``nearest_target`` returns.
+    """
+    keep = None if keep is None or keep >= max_len else int(keep)
+    return _path_fn(int(max_len), keep)(free, jnp.asarray(source, jnp.int32), target)
+
+
+def trace_field(field: jax.Array, goal: jax.Array, max_len: int) -> jax.Array:
+    """Trace a shortest path back through a BFS distance field int32[S, S] (as
+    ``bfs_distances`` returns) from ``goal`` (int32[2], reachable) to the source.
+
+    Returns int32[max_len + 1, 2] in the field's coordinates: entry 0 the source, entry
+    ``field[goal]`` the goal, later entries repeat the goal. Same neighbour preference as
+    ``shortest_path`` (up, left, right, down), hence the same path.
+    """
+    s0, s1 = field.shape
+    moves = jnp.array(_MOVES, jnp.int32)
+    length = field[goal[0], goal[1]]
+
+    def dist_at(c):
+        inside = (c[0] >= 0) & (c[0] < s0) & (c[1] >= 0) & (c[1] < s1)
+        return jnp.where(inside, field[jnp.clip(c[0], 0, s0 - 1), jnp.clip(c[1], 0, s1 - 1)], -2)
+
+    def back(i, s):
+        path, cell = s
+        step = length - i
+        path = path.at[step].set(cell)
+        nbrs = cell[None] + moves
+        ok = jax.vmap(dist_at)(nbrs) == step - 1
+        return path, jnp.where(step > 0, nbrs[jnp.argmax(ok)], cell)
+
+    path0 = jnp.broadcast_to(goal.astype(jnp.int32), (max_len + 1, 2))
+    path, _ = jax.lax.fori_loop(0, jnp.maximum(length, 0) + 1, back, (path0, goal.astype(jnp.int32)))
+    return path
 
 
 # --------------------------------------------------------------------------- lattice mazes

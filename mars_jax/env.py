@@ -1,0 +1,282 @@
+"""The functional environments: ``ExplorationEnv`` (the paper's single-agent training MDP) and
+``SwarmEnv`` (k agents following Algorithm 1), gymnax-style ``reset`` / ``step``.
+
+Both are pure: ``reset(key, params) -> (obs, state)`` and
+``step(key, state, action, params) -> (obs, state, reward, done, info)``, with automatic reset
+when a maze ends. ``jax.vmap`` them over keys and states to run many mazes at once.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mars_jax import maps, maze, moves, planners, spaces
+from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics, init_agents, zero_metrics
+
+GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
+
+
+def _index(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def _set(tree, i, value):
+    return jax.tree_util.tree_map(lambda x, v: x.at[i].set(v), tree, value)
+
+
+class _Base:
+    """Shared machinery: configuration, maze draws, observations, spaces."""
+
+    def __init__(self, cfg: EnvConfig | None = None, **overrides):
+        if cfg is None:
+            cfg = EnvConfig(**overrides)
+        elif overrides:
+            cfg = EnvConfig(**{**cfg.__dict__, **overrides})
+        self.cfg = cfg
+
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    def params_with_maze_bank(
+        self, key: jax.Array, num_mazes: int, params: EnvParams | None = None
+    ) -> EnvParams:
+        """Params whose resets draw from ``num_mazes`` pre-generated mazes (cheap auto-resets)."""
+        params = params or self.default_params
+        bank = maze.generate_batch(
+            jax.random.split(key, num_mazes),
+            self.cfg.size,
+            self.cfg.width,
+            self.cfg.thickness,
+            params.loop_fraction,
+        )
+        return params.replace(maze_bank=bank)
+
+    def draw_maze(self, key: jax.Array, params: EnvParams) -> jax.Array:
+        if params.maze_bank is None:
+            return maze._generate(
+                key, params.loop_fraction, self.cfg.size, self.cfg.width, self.cfg.thickness
+            )
+        return params.maze_bank[jax.random.randint(key, (), 0, params.maze_bank.shape[0])]
+
+    def new_maze(
+        self, key: jax.Array, params: EnvParams, truth: jax.Array | None = None, starts=None
+    ) -> EnvState:
+        """A fresh maze (or the given one) with k agents at random FREE cells (or ``starts``)."""
+        k_maze, k_start, k_next = jax.random.split(key, 3)
+        k = self.cfg.num_agents
+        if truth is None:
+            truth = self.draw_maze(k_maze, params)
+        if starts is None:
+            starts = jax.vmap(maze.sample_free_cell, in_axes=(0, None))(jax.random.split(k_start, k), truth)
+        agents = init_agents(truth, starts, self.cfg)
+        agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
+        return EnvState(
+            truth=truth,
+            swarm_map=jnp.max(agents.map, axis=0),
+            agents=agents,
+            metrics=zero_metrics(k),
+            round=jnp.int32(0),
+            local_steps=jnp.int32(0),
+            key=k_next,
+        )
+
+    def observe(self, state: EnvState) -> jax.Array:
+        """float32[k, window, window, 4]: each agent's local map, encoded."""
+        windows = jax.vmap(lambda g, p: maps.local_window(g, p, self.cfg.window))(
+            state.agents.map, state.agents.pos
+        )
+        return maps.encode_observation(windows)
+
+    def action_mask(self, state: EnvState) -> jax.Array:
+        """bool[k, A]: feasible cluster actions of each agent."""
+        plan = jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
+        return plan.feasible
+
+    def coverage(self, state: EnvState) -> jax.Array:
+        return maps.coverage(state.swarm_map, state.truth)
+
+    def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
+        return spaces.Discrete(self.cfg.num_actions)
+
+    def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
+        w = self.cfg.window
+        return spaces.Box(0.0, 1.0, (w, w, maps.NUM_CHANNELS), jnp.float32)
+
+
+class SwarmEnv(_Base):
+    """k agents, Algorithm 1 (deploy mode): one ``step`` is one round, agents act in turn.
+
+    ``actions`` int32[k] are cluster indices (or ``GREEDY``); an infeasible or looping choice is
+    replaced by the greedy local planner, a dead end calls the greedy global planner, and the
+    maze ends when the swarm knows ``params.coverage`` of its FREE cells (or after
+    ``params.max_rounds`` rounds). Rewards float32[k] are each agent's Eq. 1 reward this round.
+    """
+
+    def reset(self, key: jax.Array, params: EnvParams | None = None):
+        params = params or self.default_params
+        state = self.new_maze(key, params)
+        return self.observe(state), state
+
+    def turn(self, state: EnvState, i: jax.Array, action: jax.Array, params: EnvParams):
+        """Agent ``i`` decides and moves (Algorithm 1's loop body). Returns (state, reward)."""
+        cfg = self.cfg
+        agent: AgentState = _index(state.agents, i)
+        explored = maps.coverage(state.swarm_map, state.truth) >= params.coverage
+        plan = planners.local_plan(agent.map, agent.pos, cfg)
+        greedy = action < 0
+        a = jnp.clip(action, 0, cfg.num_actions - 1)
+        dead_end = plan.dead_end
+        feasible = greedy | plan.feasible[a]
+        quiet = agent.last_new == 0
+        looping = ~dead_end & feasible & quiet & planners.was_here(agent, agent.pos)
+        use_greedy = greedy | ~feasible | looping
+        fallback = ~greedy & ~dead_end & (~feasible | looping)
+        goal = jnp.where(use_greedy, plan.greedy_goal, plan.goal[a])
+        # The loop check's memory: append when the last move found nothing, clear when it did.
+        remembered = planners.remember(agent, agent.pos)
+        keep = ~dead_end & feasible & quiet & ~looping
+        agent = jax.tree_util.tree_map(lambda new, old: jnp.where(keep, new, old), remembered, agent)
+        agent = agent.replace(num_visited=jnp.where(~dead_end & feasible & ~quiet, 0, agent.num_visited))
+
+        local_path, local_steps = planners.local_path(plan, goal, cfg)
+        source = jnp.where(dead_end, agent.pos, -1)  # no search unless needed
+        global_path, global_steps, reachable = planners.greedy_global(agent.map, source, cfg)
+        path = jnp.where(dead_end, global_path, local_path)
+        acts = ~explored & (~dead_end | reachable)
+        steps = jnp.where(acts, jnp.where(dead_end, global_steps, local_steps), 0)
+        agent_map, swarm_map, new = moves.walk(state.truth, agent.map, state.swarm_map, path, steps, cfg)
+        reward = jnp.where(acts, (new - steps).astype(jnp.float32), 0.0)
+        agent = agent.replace(
+            map=agent_map,
+            pos=jnp.where(acts, path[steps], agent.pos),
+            last_new=jnp.where(acts, new, agent.last_new),
+        )
+        agents = _set(state.agents, i, agent)
+        agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
+        m = state.metrics
+        one = acts.astype(jnp.int32)
+        metrics = Metrics(
+            reward=m.reward.at[i].add(reward),
+            steps=m.steps.at[i].add(steps),
+            decisions=m.decisions.at[i].add(one),
+            global_calls=m.global_calls.at[i].add(one * dead_end),
+            fallbacks=m.fallbacks.at[i].add(one * fallback),
+            infeasible=m.infeasible.at[i].add(one * (~greedy & ~dead_end & ~plan.feasible[a])),
+        )
+        return state.replace(agents=agents, swarm_map=swarm_map, metrics=metrics), reward
+
+    def step(self, key: jax.Array, state: EnvState, actions: jax.Array, params: EnvParams | None = None):
+        params = params or self.default_params
+        actions = jnp.asarray(actions, jnp.int32)
+
+        def body(i, carry):
+            s, rewards = carry
+            s, r = self.turn(s, i, actions[i], params)
+            return s, rewards.at[i].set(r)
+
+        k = self.cfg.num_agents
+        state, rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
+        state = state.replace(round=state.round + 1)
+        coverage = self.coverage(state)
+        terminated = coverage >= params.coverage
+        truncated = ~terminated & (state.round >= params.max_rounds)
+        done = terminated | truncated
+        info = {
+            "terminated": terminated,
+            "truncated": truncated,
+            "coverage": coverage,
+            "round": state.round,
+            "metrics": state.metrics,
+        }
+        fresh = self.new_maze(state.key, params)
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, state)
+        return self.observe(state), state, rewards, done, info
+
+
+class ExplorationEnv(_Base):
+    """The paper's single-agent training MDP (``num_agents`` must be 1).
+
+    ``step(key, state, action)`` with an int32 cluster action: an infeasible action earns
+    ``params.infeasible_reward`` and the agent stays; a feasible one walks to the cluster's goal
+    and earns new_squares - steps. A dead end after the move ends the local episode
+    (``terminated``); the greedy global planner then moves the agent on before the next
+    observation. Reaching ``params.coverage`` ends the maze (``terminated``) and a new maze
+    follows; ``params.max_rounds`` decisions in one maze truncate it (``truncated``). With
+    ``train=False`` the step follows Algorithm 1 instead (fallbacks, as ``SwarmEnv``).
+    Observations are float32[45, 45, 4]; rewards and flags are scalars.
+    """
+
+    def __init__(self, cfg: EnvConfig | None = None, **overrides):
+        super().__init__(cfg, **overrides)
+        if self.cfg.num_agents != 1:
+            raise ValueError(f"ExplorationEnv has one agent, got num_agents={self.cfg.num_agents}")
+        self._swarm = SwarmEnv(self.cfg)
+
+    def reset(self, key: jax.Array, params: EnvParams | None = None):
+        params = params or self.default_params
+        state = self.new_maze(key, params)
+        return self.observe(state)[0], state
+
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
+        params = params or self.default_params
+        if not self.cfg.train:
+            obs, state, rewards, done, info = self._swarm.step(key, state, jnp.reshape(action, (1,)), params)
+            return obs[0], state, rewards[0], done, info
+        cfg = self.cfg
+        action = jnp.clip(jnp.asarray(action, jnp.int32), 0, cfg.num_actions - 1)
+        agent: AgentState = _index(state.agents, 0)
+        plan = planners.local_plan(agent.map, agent.pos, cfg)
+        feasible = plan.feasible[action]
+        path, steps = planners.local_path(plan, plan.goal[action], cfg)
+        steps = jnp.where(feasible, steps, 0)
+        agent_map, swarm_map, new = moves.walk(state.truth, agent.map, state.swarm_map, path, steps, cfg)
+        reward = moves.reward(feasible, new, steps, params)
+        pos = jnp.where(feasible, path[steps], agent.pos)
+        explored = maps.coverage(swarm_map, state.truth) >= params.coverage
+        dead_end = planners.local_plan(agent_map, pos, cfg).dead_end & ~explored
+
+        # The local episode ended at a dead end: the greedy global planner moves the agent on.
+        g_path, g_steps, reachable = planners.greedy_global(agent_map, jnp.where(dead_end, pos, -1), cfg)
+        g_steps = jnp.where(dead_end, g_steps, 0)
+        agent_map, swarm_map, g_new = moves.walk(state.truth, agent_map, swarm_map, g_path, g_steps, cfg)
+        pos = jnp.where(dead_end & reachable, g_path[g_steps], pos)
+        coverage = maps.coverage(swarm_map, state.truth)
+
+        m = state.metrics
+        metrics = Metrics(
+            reward=m.reward + reward + (g_new - g_steps).astype(jnp.float32),
+            steps=m.steps + steps + g_steps,
+            decisions=m.decisions + 1,
+            global_calls=m.global_calls + dead_end.astype(jnp.int32),
+            fallbacks=m.fallbacks,
+            infeasible=m.infeasible + (~feasible).astype(jnp.int32),
+        )
+        agent = agent.replace(map=agent_map, pos=pos, last_new=new)
+        rounds = state.round + 1
+        terminated = explored | dead_end
+        maze_over = (coverage >= params.coverage) | (dead_end & ~reachable)
+        truncated = ~terminated & (rounds >= params.max_rounds)
+        maze_done = maze_over | truncated
+        state = state.replace(
+            agents=_set(state.agents, 0, agent),
+            swarm_map=swarm_map,
+            metrics=metrics,
+            round=rounds,
+            local_steps=jnp.where(terminated, 0, state.local_steps + 1),
+        )
+        info = {
+            "terminated": terminated,
+            "truncated": truncated,
+            "maze_done": maze_done,
+            "feasible": feasible,
+            "new_squares": new,
+            "steps": steps,
+            "dead_end": dead_end,
+            "coverage": coverage,
+            "metrics": state.metrics,
+        }
+        fresh = self.new_maze(state.key, params)
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(maze_done, a, b), fresh, state)
+        return self.observe(state)[0], state, reward, terminated | truncated, info

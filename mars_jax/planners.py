@@ -1,0 +1,104 @@
+"""The planners of Algorithm 1: cluster actions, greedy local, greedy global, dead end, loops.
+
+A decision starts from ``local_plan``: one bounded BFS in a box around the agent over the FREE
+cells of its map gives, for each of the 25 clusters of the local window, whether it is feasible
+and its goal, plus the dead-end test and the greedy local goal.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from mars_jax import maps, paths
+from mars_jax.types import AgentState, EnvConfig
+
+
+class LocalPlan(NamedTuple):
+    """What the agent's local map offers (grid coordinates throughout)."""
+
+    feasible: jax.Array  # bool[A]: the cluster holds a FREE cell reachable within the bound
+    goal: jax.Array  # int32[A, 2]: nearest reachable frontier cell of the cluster, else FREE cell
+    dead_end: jax.Array  # bool: no reachable frontier cell in the window
+    greedy_goal: jax.Array  # int32[2]: nearest reachable frontier cell of the window
+    greedy_action: jax.Array  # int32: its cluster
+    field: jax.Array  # int32[S, S]: BFS distances in the search box, -1 unreachable
+    origin: jax.Array  # int32[2]: grid coordinates of field[0, 0]
+
+
+def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
+    """Feasibility and goal of every cluster action, the dead-end test and the greedy local goal.
+
+    Ties between cells at the same distance go to the first in row-major order.
+    """
+    w, box = cfg.window, cfg.search_box
+    field = paths.local_distances(grid == maps.FREE, pos, box, cfg.path_bound)
+    front_box = maps.frontier(maps.crop(grid, pos, box, maps.WALL))
+    off = (box - w) // 2
+    dist = field[off : off + w, off : off + w]
+    front = front_box[off : off + w, off : off + w]
+    reach = dist >= 0
+    big = jnp.int32(jnp.iinfo(jnp.int32).max)
+    cell_id = jnp.arange(w * w, dtype=jnp.int32).reshape(w, w)
+    key_front = jnp.where(reach & front, dist * (w * w) + cell_id, big)
+    key_free = jnp.where(reach, dist * (w * w) + cell_id, big)
+    per_side = cfg.clusters_per_side
+    best_front = maps.clusters(key_front, per_side).reshape(per_side**2, -1).min(axis=1)
+    best_free = maps.clusters(key_free, per_side).reshape(per_side**2, -1).min(axis=1)
+    best = jnp.where(best_front < big, best_front, best_free)
+    top_left = pos - w // 2
+
+    def to_grid(key):
+        cell = key % (w * w)
+        return top_left + jnp.stack([cell // w, cell % w], axis=-1)
+
+    greedy_key = key_front.min()
+    greedy_cell = greedy_key % (w * w)
+    greedy_action = maps.cluster_index_map(w, per_side)[greedy_cell // w, greedy_cell % w]
+    return LocalPlan(
+        feasible=best_free < big,
+        goal=to_grid(best).astype(jnp.int32),
+        dead_end=greedy_key == big,
+        greedy_goal=to_grid(greedy_key).astype(jnp.int32),
+        greedy_action=greedy_action.astype(jnp.int32),
+        field=field,
+        origin=(pos - box // 2).astype(jnp.int32),
+    )
+
+
+def local_path(plan: LocalPlan, goal: jax.Array, cfg: EnvConfig) -> tuple[jax.Array, jax.Array]:
+    """Shortest path (grid coordinates, int32[max_path + 1, 2]) and its length to a local goal."""
+    box_goal = goal - plan.origin
+    path = paths.trace_field(plan.field, box_goal, cfg.path_bound) + plan.origin
+    length = plan.field[box_goal[0], box_goal[1]]
+    pad = cfg.max_path - cfg.path_bound
+    if pad > 0:
+        path = jnp.concatenate([path, jnp.broadcast_to(path[-1], (pad, 2))])
+    return path[: cfg.max_path + 1], length
+
+
+def greedy_global(grid: jax.Array, pos: jax.Array, cfg: EnvConfig):
+    """Path to the nearest frontier cell of the agent's whole map (BFS distance).
+
+    Returns (path int32[max_path + 1, 2], steps int32, found bool). A path longer than
+    ``cfg.max_path`` is cut there: the agent walks that far and plans again.
+    """
+    free = grid == maps.FREE
+    path, length, found = paths.nearest_path(
+        free, maps.frontier(grid), pos, cfg.size * cfg.size, cfg.max_path
+    )
+    return path, jnp.where(found, jnp.minimum(length, cfg.max_path), 0), found
+
+
+def was_here(agent: AgentState, pos: jax.Array) -> jax.Array:
+    """Whether ``pos`` is in the agent's positions since its last move that found new squares."""
+    used = jnp.arange(agent.visited.shape[0]) < agent.num_visited  # all slots once it wrapped
+    return jnp.any(used & jnp.all(agent.visited == pos, axis=-1))
+
+
+def remember(agent: AgentState, pos: jax.Array) -> AgentState:
+    """Append ``pos`` to the ring buffer (``num_visited`` counts appends; the oldest goes)."""
+    slot = agent.num_visited % agent.visited.shape[0]
+    return agent.replace(visited=agent.visited.at[slot].set(pos), num_visited=agent.num_visited + 1)

@@ -1,0 +1,149 @@
+"""State, parameters and static configuration of the exploration environments."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mars_jax import lidar, maps, maze
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static settings: anything that fixes an array shape or a loop bound (hashable).
+
+    size: side L of the maze; width / thickness: corridor width and wall thickness;
+    num_agents: k; window / clusters_per_side: the local map (45, 5 -> 25 actions of 9x9);
+    num_rays / lidar_range: the LiDAR; scan_stride: scan every n-th cell of a path;
+    search_box / path_bound: local feasibility and goals use BFS inside this box around the
+    agent, over paths of at most ``path_bound`` steps; global_bound: longest global-planner
+    path (default size * size // 2); loop_memory: ring buffer of positions for the loop check;
+    train: the paper's training MDP (no fallbacks) rather than Algorithm 1's deployment.
+    """
+
+    size: int = 50
+    width: int = 1
+    thickness: int = 1
+    num_agents: int = 1
+    window: int = maps.WINDOW_SIZE
+    clusters_per_side: int = maps.CLUSTERS_PER_SIDE
+    num_rays: int = lidar.NUM_RAYS
+    lidar_range: int = lidar.MAX_RANGE
+    scan_stride: int = 1
+    search_box: int = 63
+    path_bound: int = 96
+    global_bound: int | None = None
+    loop_memory: int = 32
+    train: bool = True
+
+    def __post_init__(self):
+        maze.lattice(self.size, self.width, self.thickness)  # raises ValueError naming the problem
+        checks = [
+            (self.num_agents >= 1, f"num_agents must be at least 1, got {self.num_agents}"),
+            (self.window % 2 == 1, f"window must be odd, got {self.window}"),
+            (
+                self.clusters_per_side >= 1 and self.window % self.clusters_per_side == 0,
+                f"window {self.window} must split into {self.clusters_per_side} clusters per side",
+            ),
+            (self.scan_stride >= 1, f"scan_stride must be at least 1, got {self.scan_stride}"),
+            (
+                self.search_box % 2 == 1 and self.search_box >= self.window,
+                f"search_box must be odd and at least the window ({self.window}), got {self.search_box}",
+            ),
+            (self.path_bound >= 1, f"path_bound must be at least 1, got {self.path_bound}"),
+            (self.loop_memory >= 1, f"loop_memory must be at least 1, got {self.loop_memory}"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+        lidar.ray_table(self.num_rays, self.lidar_range)
+
+    @property
+    def num_actions(self) -> int:
+        return self.clusters_per_side**2
+
+    @property
+    def max_path(self) -> int:
+        return self.global_bound or self.size * self.size // 2
+
+    @property
+    def lattice_maze(self) -> bool:
+        """Width 1 and thickness 1: the exact maze-cell search applies."""
+        return self.width == 1 and self.thickness == 1
+
+
+@struct.dataclass
+class EnvParams:
+    """What may vary per run without recompiling (all traced).
+
+    coverage: fraction of FREE cells known to the swarm that ends the maze (0.8 in the paper);
+    comm_range: Euclidean distance (cells) within which agents merge maps; max_rounds: rounds
+    (swarm) or decisions (single agent) before the maze is truncated; infeasible_reward: the
+    reward of an infeasible action (-10); loop_fraction: maze loops.
+    """
+
+    coverage: float = 0.8
+    comm_range: float = 10.0
+    max_rounds: int = 2000
+    infeasible_reward: float = -10.0
+    loop_fraction: float = 0.0
+    maze_bank: chex.Array | None = None  # int8[M, L, L]: resets draw from these (else generate)
+
+
+@struct.dataclass
+class AgentState:
+    """One agent (leading axis k in a swarm)."""
+
+    pos: chex.Array  # int32[2] (row, col)
+    map: chex.Array  # int8[L, L] its global map G_i
+    visited: chex.Array  # int32[M, 2] positions since the last move that found new squares
+    num_visited: chex.Array  # int32 positions appended since then (ring buffer of M slots)
+    last_new: chex.Array  # int32 new squares found by the last move
+
+
+@struct.dataclass
+class Metrics:
+    """Per-agent counters over the current maze (each int32[k] or float32[k])."""
+
+    reward: chex.Array
+    steps: chex.Array
+    decisions: chex.Array
+    global_calls: chex.Array
+    fallbacks: chex.Array
+    infeasible: chex.Array
+
+
+@struct.dataclass
+class EnvState:
+    """The whole environment: ground truth, swarm map, agents, counters."""
+
+    truth: chex.Array  # int8[L, L]
+    swarm_map: chex.Array  # int8[L, L] union of what any agent has seen (U)
+    agents: AgentState  # stacked over k
+    metrics: Metrics
+    round: chex.Array  # int32 rounds (or decisions) so far in this maze
+    local_steps: chex.Array  # int32 decisions in the current local episode (single agent)
+    key: chex.Array  # PRNG key used for the next reset
+
+
+def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentState:
+    """Agents at ``starts`` int32[k, 2] with their first scan in their maps."""
+    k = starts.shape[0]
+    empty = jnp.zeros_like(truth)
+    first = jax.vmap(lambda p: lidar.reveal(empty, truth, p, cfg.num_rays, cfg.lidar_range))(starts)
+    return AgentState(
+        pos=starts.astype(jnp.int32),
+        map=first,
+        visited=jnp.zeros((k, cfg.loop_memory, 2), jnp.int32),
+        num_visited=jnp.zeros(k, jnp.int32),
+        last_new=jnp.zeros(k, jnp.int32),
+    )
+
+
+def zero_metrics(k: int) -> Metrics:
+    zi = jnp.zeros(k, jnp.int32)
+    return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi)
