@@ -1,0 +1,245 @@
+"""The environments: exact rewards on hand-made grids, Algorithm 1's branches, invariants."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mars_jax import maps, reference
+from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv
+
+F, W, U = maps.FREE, maps.WALL, maps.UNKNOWN
+L = 45
+
+
+def corridor_truth():
+    """A 45x45 grid of WALL with one corridor: row 22, columns 1..43."""
+    truth = np.full((L, L), W, np.int8)
+    truth[22, 1:44] = F
+    return truth
+
+
+def scans(truth, cells):
+    out = np.zeros_like(truth)
+    for c in cells:
+        out = np.maximum(out, reference.lidar_scan(truth, c))
+    return out
+
+
+@pytest.fixture(scope="module")
+def train_env():
+    env = ExplorationEnv(size=L)
+    return env, jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def swarm_env():
+    env = SwarmEnv(size=L, num_agents=1)
+    return env, jax.jit(env.step)
+
+
+def start(env, truth, pos):
+    params = env.default_params
+    return env.new_maze(jax.random.key(0), params, jnp.asarray(truth), jnp.asarray([pos], jnp.int32)), params
+
+
+def test_infeasible_action_costs_ten_and_does_not_move(train_env):
+    env, step = train_env
+    state, params = start(env, corridor_truth(), (22, 5))
+    for action in (0, 10, 11, 14, 24):  # walls, outside the grid, unknown cells
+        _, after, reward, done, info = step(jax.random.key(1), state, action, params)
+        assert float(reward) == -10.0 and not bool(info["feasible"])
+        assert tuple(np.asarray(after.agents.pos[0])) == (22, 5)
+        np.testing.assert_array_equal(np.asarray(after.agents.map), np.asarray(state.agents.map))
+
+
+def test_corridor_move_reward_equals_new_squares_minus_steps(train_env):
+    env, step = train_env
+    truth = corridor_truth()
+    state, params = start(env, truth, (22, 5))
+    known0 = scans(truth, [(22, 5)])
+    np.testing.assert_array_equal(np.asarray(state.agents.map[0]), known0)
+    # Cluster 13 (row 2, column 3) spans columns 10..18: its goal is the nearest frontier cell
+    # there (a FREE cell next to an UNKNOWN one; side walls not yet seen count).
+    front = reference.frontier(known0)
+    goal = min(c for c in range(10, 19) if front[22, c])
+    _, after, reward, done, info = step(jax.random.key(1), state, 13, params)
+    assert int(info["steps"]) == goal - 5
+    assert tuple(np.asarray(after.agents.pos[0])) == (22, goal)
+    known1 = scans(truth, [(22, c) for c in range(5, goal + 1)])
+    new = int((known1 != U).sum() - (known0 != U).sum())
+    assert int(info["new_squares"]) == new
+    assert float(reward) == new - (goal - 5)
+    np.testing.assert_array_equal(np.asarray(after.agents.map[0]), known1)
+    assert not bool(done)
+
+
+def two_corridors():
+    """Row 22 and row 40 (columns 1..43) joined by column 43, and a map that knows row 22 up
+    to column 30 with its side walls: its only frontier cell is (22, 30)."""
+    truth = corridor_truth()
+    truth[40, 1:44] = F
+    truth[22:41, 43] = F
+    known = np.full((L, L), U, np.int8)
+    known[21, 0:32] = W
+    known[23, 0:32] = W
+    known[22, 0] = W
+    known[22, 1:31] = F
+    assert [tuple(c) for c in np.argwhere(reference.frontier(known))] == [(22, 30)]
+    return truth, known
+
+
+def with_map(state, known, pos):
+    agents = state.agents.replace(map=jnp.asarray(known)[None], pos=jnp.asarray([pos], jnp.int32))
+    return state.replace(agents=agents, swarm_map=jnp.asarray(known))
+
+
+def test_dead_end_ends_the_local_episode_and_global_planner_relocates(train_env):
+    env, step = train_env
+    truth, known = two_corridors()
+    state, params = start(env, truth, (22, 12))
+    state = with_map(state, known, (22, 12))
+    # Cluster 11 covers columns -1..7: no frontier there, so its goal is the nearest FREE cell.
+    _, after, reward, done, info = step(jax.random.key(1), state, 11, params)
+    assert int(info["steps"]) == 5 and int(info["new_squares"]) == 0 and float(reward) == -5.0
+    # At (22, 7) the only frontier cell (22, 30) is outside the window: a dead end.
+    assert bool(info["dead_end"]) and bool(info["terminated"]) and bool(done)
+    assert not bool(info["truncated"]) and not bool(info["maze_done"])
+    assert tuple(np.asarray(after.agents.pos[0])) == (22, 30)  # moved on by the global planner
+    assert int(after.metrics.global_calls[0]) == 1 and int(after.metrics.steps[0]) == 5 + 23
+    expected = np.maximum(known, scans(truth, [(22, c) for c in range(8, 31)]))
+    np.testing.assert_array_equal(np.asarray(after.agents.map[0]), expected)
+
+
+def test_swarm_dead_end_calls_the_global_planner(swarm_env):
+    env, step = swarm_env
+    truth, known = two_corridors()
+    state, params = start(env, truth, (22, 1))
+    state = with_map(state, known, (22, 1))
+    _, after, rewards, done, info = step(jax.random.key(1), state, jnp.array([GREEDY]), params)
+    assert tuple(np.asarray(after.agents.pos[0])) == (22, 30)
+    assert int(after.metrics.steps[0]) == 29 and int(after.metrics.global_calls[0]) == 1
+    new = int(
+        (np.maximum(known, scans(truth, [(22, c) for c in range(2, 31)])) != U).sum() - (known != U).sum()
+    )
+    assert float(rewards[0]) == new - 29
+
+
+def test_loop_check_replaces_the_action_with_greedy_local(swarm_env):
+    env, step = swarm_env
+    truth = corridor_truth()
+    state, params = start(env, truth, (22, 5))
+    known = scans(truth, [(22, 5)])
+    front = reference.frontier(known)
+    _, greedy_goal, _ = reference.nearest_target(known == F, front, (22, 5))
+    action_goal = (22, min(c for c in range(10, 19) if front[22, c]))  # cluster 13: columns 10..18
+    assert greedy_goal != action_goal
+    agents = state.agents.replace(last_new=jnp.array([0]))  # the last move found nothing
+    # Not been here since: the action stands and the position is remembered.
+    _, moved, _, _, _ = step(jax.random.key(1), state.replace(agents=agents), jnp.array([13]), params)
+    assert tuple(np.asarray(moved.agents.pos[0])) == action_goal
+    assert int(moved.metrics.fallbacks[0]) == 0 and int(moved.agents.num_visited[0]) == 1
+    # Been here since the last move that found squares: a loop, greedy local takes over.
+    been = agents.replace(visited=agents.visited.at[0, 0].set(jnp.array([22, 5])), num_visited=jnp.array([1]))
+    _, fell_back, _, _, _ = step(jax.random.key(1), state.replace(agents=been), jnp.array([13]), params)
+    assert tuple(np.asarray(fell_back.agents.pos[0])) == greedy_goal
+    assert int(fell_back.metrics.fallbacks[0]) == 1
+    # An infeasible choice falls back too; a move that finds squares clears the memory.
+    _, infeasible, _, _, _ = step(jax.random.key(1), state.replace(agents=been), jnp.array([0]), params)
+    assert tuple(np.asarray(infeasible.agents.pos[0])) == greedy_goal
+    assert int(infeasible.metrics.fallbacks[0]) == 1 and int(infeasible.metrics.infeasible[0]) == 1
+    found = been.replace(last_new=jnp.array([7]))
+    _, cleared, _, _, _ = step(jax.random.key(1), state.replace(agents=found), jnp.array([13]), params)
+    assert int(cleared.agents.num_visited[0]) == 0 and tuple(np.asarray(cleared.agents.pos[0])) == action_goal
+
+
+@pytest.fixture(scope="module")
+def greedy_rollouts():
+    """Greedy swarms of 1 and 3 agents on 31x31 mazes, stepped to the end of one maze."""
+    out = {}
+    for k in (1, 3):
+        env = SwarmEnv(size=31, num_agents=k)
+        params = env.default_params.replace(max_rounds=400)
+        step = jax.jit(jax.vmap(env.step, in_axes=(None, 0, None, None)))
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(k), 4), params)
+        history = [(state, np.zeros(4, bool))]
+        done_at = np.full(4, -1)
+        for t in range(400):
+            obs, state, r, done, info = step(jax.random.key(t), state, jnp.full(k, GREEDY), params)
+            done = np.asarray(done)
+            for e in np.flatnonzero(done & (done_at < 0)):
+                done_at[e] = t
+                assert bool(info["terminated"][e]) and float(info["coverage"][e]) >= 0.8
+            history.append((state, done | (done_at >= 0)))  # a finished maze was replaced
+            if (done_at >= 0).all():
+                break
+        out[k] = (env, history, done_at)
+    return out
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_greedy_swarms_reach_the_coverage_threshold(greedy_rollouts, k):
+    env, history, done_at = greedy_rollouts[k]
+    assert (done_at >= 0).all(), done_at
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_invariants_along_greedy_rollouts(greedy_rollouts, k):
+    env, history, done_at = greedy_rollouts[k]
+    for (before, _), (after, reset) in zip(history[:-1], history[1:]):
+        truth = np.asarray(after.truth)
+        a_maps, swarm = np.asarray(after.agents.map), np.asarray(after.swarm_map)
+        same = ~reset
+        assert ((np.asarray(before.swarm_map)[same] != U) <= (swarm[same] != U)).all()  # known stays known
+        assert ((np.asarray(before.agents.map)[same] != U) <= (a_maps[same] != U)).all()
+        pos = np.asarray(after.agents.pos)
+        for e in range(truth.shape[0]):
+            assert (truth[e][pos[e, :, 0], pos[e, :, 1]] == F).all()  # agents stand on FREE cells
+        known = swarm != U
+        assert (swarm[known] == truth[known]).all()
+        assert ((a_maps != U) <= known[:, None]).all()  # the swarm map contains every map
+        assert (a_maps[a_maps != U] == np.broadcast_to(truth[:, None], a_maps.shape)[a_maps != U]).all()
+
+
+def test_batched_step_equals_single_steps():
+    env = SwarmEnv(size=31, num_agents=2)
+    params = env.default_params
+    keys = jax.random.split(jax.random.key(5), 3)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    actions = jnp.array([[GREEDY, 3], [12, GREEDY], [7, 7]])
+    batched = jax.vmap(env.step, in_axes=(None, 0, 0, None))(jax.random.key(0), state, actions, params)
+    for e in range(3):
+        single = env.step(
+            jax.random.key(0), jax.tree_util.tree_map(lambda x: x[e], state), actions[e], params
+        )
+        for b, s in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
+            if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key):
+                b, s = jax.random.key_data(b), jax.random.key_data(s)
+            np.testing.assert_array_equal(np.asarray(b)[e], np.asarray(s))
+
+
+def test_step_does_not_retrace():
+    env = ExplorationEnv(size=31)
+    params = env.default_params
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(key, state, action):
+        return env.step(key, state, action, params)
+
+    _, state = env.reset(jax.random.key(0), params)
+    for t in range(5):
+        _, state, *_ = step(jax.random.key(t), state, jnp.int32(t % 25))
+
+
+def test_spaces():
+    env = ExplorationEnv(size=31)
+    assert env.action_space().n == 25
+    obs_space = env.observation_space()
+    assert obs_space.shape == (45, 45, 4)
+    obs, _ = env.reset(jax.random.key(0))
+    assert bool(obs_space.contains(obs))
+    assert bool(env.action_space().contains(env.action_space().sample(jax.random.key(1))))
+    with pytest.raises(ValueError, match="num_agents"):
+        ExplorationEnv(size=31, num_agents=2)
