@@ -211,7 +211,7 @@ def test_batched_step_equals_single_steps():
     batched = jax.vmap(env.step, in_axes=(None, 0, 0, None))(jax.random.key(0), state, actions, params)
     for e in range(3):
         single = env.step(
-            jax.random.key(0), jax.tree_util.tree_map(lambda x: x[e], state), actions[e], params
+            jax.random.key(0), jax.tree_util.tree_map(lambda x, e=e: x[e], state), actions[e], params
         )
         for b, s in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
             if jax.dtypes.issubdtype(b.dtype, jax.dtypes.prng_key):
