@@ -167,8 +167,8 @@ class SwarmEnv(_Base):
         )
         return state.replace(agents=agents, swarm_map=swarm_map, metrics=metrics), reward
 
-    def step(self, key: jax.Array, state: EnvState, actions: jax.Array, params: EnvParams | None = None):
-        params = params or self.default_params
+    def play_round(self, state: EnvState, actions: jax.Array, params: EnvParams):
+        """One round without automatic reset: (state, rewards float32[k], terminated, truncated)."""
         actions = jnp.asarray(actions, jnp.int32)
 
         def body(i, carry):
@@ -179,9 +179,14 @@ class SwarmEnv(_Base):
         k = self.cfg.num_agents
         state, rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
         state = state.replace(round=state.round + 1)
-        coverage = self.coverage(state)
-        terminated = coverage >= params.coverage
+        terminated = self.coverage(state) >= params.coverage
         truncated = ~terminated & (state.round >= params.max_rounds)
+        return state, rewards, terminated, truncated
+
+    def step(self, key: jax.Array, state: EnvState, actions: jax.Array, params: EnvParams | None = None):
+        params = params or self.default_params
+        state, rewards, terminated, truncated = self.play_round(state, actions, params)
+        coverage = self.coverage(state)
         done = terminated | truncated
         info = {
             "terminated": terminated,

@@ -243,3 +243,32 @@ def test_spaces():
     assert bool(env.action_space().contains(env.action_space().sample(jax.random.key(1))))
     with pytest.raises(ValueError, match="num_agents"):
         ExplorationEnv(size=31, num_agents=2)
+
+
+def test_make_registered_names_and_typos():
+    import mars_jax
+
+    env = mars_jax.make("Swarm-50-k5-v0")
+    assert isinstance(env, SwarmEnv) and env.cfg.num_agents == 5 and env.cfg.size == 50
+    assert mars_jax.make("Exploration-100-v0", scan_stride=2).cfg.scan_stride == 2
+    with pytest.raises(ValueError, match="did you mean 'Swarm-50-k5-v0'"):
+        mars_jax.make("Swarm-50-k5-v1")
+    with pytest.raises(ValueError, match="did you mean 'scan_stride'"):
+        mars_jax.make("Swarm-50-k5-v0", scan_strid=2)
+    with pytest.raises(ValueError, match="size"):
+        mars_jax.make("Swarm-50-k5-v0", size=3)
+
+
+def test_rollout_greedy_metrics_are_consistent():
+    from mars_jax import rollout
+
+    env = SwarmEnv(size=31, num_agents=2)
+    params = env.default_params.replace(max_rounds=300)
+    states = rollout.new_mazes(env, jax.random.key(0), 3, params)
+    out = {k: np.asarray(v) for k, v in jax.jit(lambda s: rollout.rollout(env, s, params))(states).items()}
+    assert out["terminated"].all() and (out["coverage"] >= 0.8).all()
+    assert (out["makespan"] <= out["steps"]).all() and (out["steps"] <= 2 * out["makespan"]).all()
+    assert (out["decisions"] <= 2 * out["rounds"]).all() and (out["fallbacks"] == 0).all()
+    # Eq. 1 summed over the episode: cells the swarm learnt after the first scans, less steps.
+    start_known = np.asarray((states.swarm_map != 0).sum(axis=(1, 2)))
+    np.testing.assert_array_equal(out["reward"], out["known_cells"] - start_known - out["steps"])

@@ -1,0 +1,74 @@
+"""Whole episodes in one ``jit``: greedy-1 / greedy-k (or any policy) on a batch of mazes."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from mars_jax.env import GREEDY, SwarmEnv
+from mars_jax.types import EnvParams, EnvState
+
+
+def greedy_policy(obs: jax.Array, state: EnvState) -> jax.Array:
+    """The greedy local planner for every agent."""
+    return jnp.full(state.agents.pos.shape[0], GREEDY, jnp.int32)
+
+
+def episode_metrics(state: EnvState, terminated: jax.Array) -> dict[str, jax.Array]:
+    """Per-episode numbers of a finished maze (swarm totals; makespan = most steps walked)."""
+    m = state.metrics
+    return {
+        "reward": m.reward.sum(),
+        "steps": m.steps.sum(),
+        "makespan": m.steps.max(),
+        "decisions": m.decisions.sum(),
+        "global_calls": m.global_calls.sum(),
+        "fallbacks": m.fallbacks.sum(),
+        "infeasible": m.infeasible.sum(),
+        "rounds": state.round,
+        "known_cells": jnp.sum(state.swarm_map != 0),
+        "coverage": jnp.mean((state.swarm_map != 0) & (state.truth == 1)) / jnp.mean(state.truth == 1),
+        "terminated": terminated,
+    }
+
+
+def rollout(
+    env: SwarmEnv,
+    states: EnvState,
+    params: EnvParams,
+    policy: Callable[[jax.Array, EnvState], jax.Array] = greedy_policy,
+) -> dict[str, jax.Array]:
+    """Play a batch of mazes (``states`` stacked over envs) to the coverage threshold or the
+    round limit with ``lax.while_loop``; returns per-episode metrics (arrays over envs).
+
+    ``policy(obs [k, 45, 45, C], state) -> actions int32[k]`` runs per env; the default is
+    the greedy local planner (greedy-1 or greedy-k, by ``env.cfg.num_agents``).
+    """
+
+    def one_round(state):
+        actions = policy(env.observe(state), state)
+        state, _, terminated, truncated = env.play_round(state, actions, params)
+        return state, terminated, truncated
+
+    def cond(carry):
+        _, done, _ = carry
+        return ~jnp.all(done)
+
+    def body(carry):
+        states, done, terminated = carry
+        new, term, trunc = jax.vmap(one_round)(states)
+        keep = lambda a, b: jnp.where(done.reshape(-1, *(1,) * (a.ndim - 1)), b, a)  # noqa: E731
+        states = jax.tree_util.tree_map(keep, new, states)
+        return states, done | term | trunc, terminated | (term & ~done)
+
+    n = states.round.shape[0]
+    init = (states, jnp.zeros(n, bool), jnp.zeros(n, bool))
+    states, _, terminated = jax.lax.while_loop(cond, body, init)
+    return jax.vmap(episode_metrics)(states, terminated)
+
+
+def new_mazes(env: SwarmEnv, key: jax.Array, num_envs: int, params: EnvParams) -> EnvState:
+    """A batch of fresh mazes and starts (no auto-reset), for ``rollout``."""
+    return jax.vmap(lambda k: env.new_maze(k, params))(jax.random.split(key, num_envs))
