@@ -206,3 +206,234 @@ def frontier(grid: np.ndarray) -> np.ndarray:
     unknown = np.pad(grid == UNKNOWN, 1)
     near = unknown[:-2, 1:-1] | unknown[2:, 1:-1] | unknown[1:-1, :-2] | unknown[1:-1, 2:]
     return (grid == FREE) & near
+
+
+# --------------------------------------------------------------------------- environment
+#
+# The environment of mars_jax.env in plain NumPy / Python, one agent decision at a time.
+
+
+_TRACE = ((-1, 0), (0, -1), (0, 1), (1, 0))  # trace-back preference, as in mars_jax.paths
+
+
+def crop(grid: np.ndarray, center, size: int, fill) -> np.ndarray:
+    half = size // 2
+    out = np.full((size, size), fill, grid.dtype)
+    h, w = grid.shape
+    r0, c0 = int(center[0]) - half, int(center[1]) - half
+    rs, re, cs, ce = max(r0, 0), min(r0 + size, h), max(c0, 0), min(c0 + size, w)
+    if rs < re and cs < ce:
+        out[rs - r0 : re - r0, cs - c0 : ce - c0] = grid[rs:re, cs:ce]
+    return out
+
+
+def trace_back(dist: np.ndarray, goal) -> list[tuple[int, int]]:
+    """Cells from the BFS source to ``goal`` following decreasing distance."""
+    cell = (int(goal[0]), int(goal[1]))
+    d = int(dist[cell])
+    path = [cell]
+    h, w = dist.shape
+    while d > 0:
+        for dr, dc in _TRACE:
+            r, c = cell[0] + dr, cell[1] + dc
+            if 0 <= r < h and 0 <= c < w and dist[r, c] == d - 1:
+                cell, d = (r, c), d - 1
+                break
+        path.append(cell)
+    return path[::-1]
+
+
+class ReferencePlan:
+    """Local plan of one agent: cluster goals, feasibility, dead end, greedy goal."""
+
+    def __init__(self, grid: np.ndarray, pos, window=45, per_side=5, box=63, bound=96):
+        self.pos = (int(pos[0]), int(pos[1]))
+        self.box = box
+        self.field = bfs_distances(crop(grid == FREE, pos, box, False), (box // 2, box // 2), bound)
+        front_box = frontier(crop(grid, pos, box, WALL))
+        off = (box - window) // 2
+        dist = self.field[off : off + window, off : off + window]
+        front = front_box[off : off + window, off : off + window]
+        c = window // per_side
+        top = (self.pos[0] - window // 2, self.pos[1] - window // 2)
+        self.feasible, self.goal = [], []
+        best_front = None
+        for a in range(per_side * per_side):
+            r0, c0 = (a // per_side) * c, (a % per_side) * c
+            cells = [
+                (dist[r, q], r, q) for r in range(r0, r0 + c) for q in range(c0, c0 + c) if dist[r, q] >= 0
+            ]
+            fronts = [x for x in cells if front[x[1], x[2]]]
+            pick = min(fronts) if fronts else (min(cells) if cells else None)
+            self.feasible.append(bool(cells))
+            self.goal.append((top[0] + pick[1], top[1] + pick[2]) if pick else self.pos)
+            if fronts and (best_front is None or min(fronts) < best_front[0]):
+                best_front = (min(fronts), a)
+        self.dead_end = best_front is None
+        if best_front is None:
+            self.greedy_goal, self.greedy_action = (top[0], top[1]), 0
+        else:
+            (_, r, q), self.greedy_action = best_front
+            self.greedy_goal = (top[0] + r, top[1] + q)
+
+    def path(self, goal) -> list[tuple[int, int]]:
+        origin = (self.pos[0] - self.box // 2, self.pos[1] - self.box // 2)
+        cells = trace_back(self.field, (goal[0] - origin[0], goal[1] - origin[1]))
+        return [(r + origin[0], c + origin[1]) for r, c in cells]
+
+
+def global_path(grid: np.ndarray, pos, max_path: int):
+    """Path to the nearest frontier cell of the whole map (None if none is reachable)."""
+    free = grid == FREE
+    found, cell, _ = nearest_target(free, frontier(grid), pos)
+    if not found:
+        return None
+    return trace_back(bfs_distances(free, pos), cell)[: max_path + 1]
+
+
+class ReferenceSwarm:
+    """Algorithm 1 with k agents (mars_jax.env.SwarmEnv), state as plain NumPy arrays."""
+
+    def __init__(
+        self,
+        truth,
+        starts,
+        *,
+        window=45,
+        per_side=5,
+        box=63,
+        bound=96,
+        max_path=None,
+        stride=1,
+        memory=32,
+        comm_range=10.0,
+        coverage=0.8,
+        max_rounds=2000,
+    ):
+        self.truth = np.asarray(truth).copy()
+        self.k = len(starts)
+        self.window, self.per_side, self.box, self.bound, self.stride = window, per_side, box, bound, stride
+        self.max_path = max_path or self.truth.shape[0] ** 2 // 2
+        self.memory, self.comm_range, self.threshold, self.max_rounds = (
+            memory,
+            comm_range,
+            coverage,
+            max_rounds,
+        )
+        self.pos = [(int(r), int(c)) for r, c in starts]
+        self.maps = [lidar_scan(self.truth, p) for p in self.pos]
+        self.visited: list[list] = [[] for _ in range(self.k)]
+        self.last_new = [0] * self.k
+        self.rendezvous()
+        self.swarm = np.max(np.stack(self.maps), axis=0)
+        self.round = 0
+        self.metrics = {
+            name: [0] * self.k
+            for name in ("reward", "steps", "decisions", "global_calls", "fallbacks", "infeasible")
+        }
+
+    def coverage(self) -> float:
+        free = self.truth == FREE
+        return float((free & (self.swarm != UNKNOWN)).sum() / free.sum())
+
+    def rendezvous(self):
+        pos = np.array(self.pos, float)
+        old = [m.copy() for m in self.maps]
+        for i in range(self.k):
+            for j in range(self.k):
+                if np.sum((pos[i] - pos[j]) ** 2) <= self.comm_range**2:
+                    self.maps[i] = np.maximum(self.maps[i], old[j])
+
+    def walk(self, i, path) -> int:
+        steps = len(path) - 1
+        for s in range(1, steps + 1):
+            if s % self.stride == 0 or s == steps:
+                lidar_reveal(self.maps[i], self.truth, path[s])
+        before = int((self.swarm != UNKNOWN).sum())
+        self.swarm = np.maximum(self.swarm, self.maps[i])
+        return int((self.swarm != UNKNOWN).sum()) - before
+
+    def turn(self, i, action) -> float:
+        if self.coverage() >= self.threshold:
+            return 0.0
+        plan = ReferencePlan(self.maps[i], self.pos[i], self.window, self.per_side, self.box, self.bound)
+        greedy = action < 0
+        if plan.dead_end:
+            path = global_path(self.maps[i], self.pos[i], self.max_path)
+            if path is None:
+                return 0.0
+            self.metrics["global_calls"][i] += 1
+        else:
+            feasible = greedy or plan.feasible[action]
+            use_greedy = greedy or not feasible
+            if not feasible:
+                self.metrics["fallbacks"][i] += 1
+                self.metrics["infeasible"][i] += 1
+            elif self.last_new[i] == 0:
+                if self.pos[i] in self.visited[i][-self.memory :]:
+                    use_greedy = True
+                    if not greedy:
+                        self.metrics["fallbacks"][i] += 1
+                else:
+                    self.visited[i].append(self.pos[i])
+            else:
+                self.visited[i] = []
+            path = plan.path(plan.greedy_goal if use_greedy else plan.goal[action])
+        new = self.walk(i, path)
+        steps = len(path) - 1
+        self.pos[i] = path[-1]
+        self.last_new[i] = new
+        self.rendezvous()
+        reward = float(new - steps)
+        self.metrics["reward"][i] += reward
+        self.metrics["steps"][i] += steps
+        self.metrics["decisions"][i] += 1
+        return reward
+
+    def play_round(self, actions):
+        rewards = [self.turn(i, int(a)) for i, a in enumerate(actions)]
+        self.round += 1
+        terminated = self.coverage() >= self.threshold
+        return rewards, terminated, (not terminated) and self.round >= self.max_rounds
+
+
+class ReferenceExploration(ReferenceSwarm):
+    """The single-agent training MDP (mars_jax.env.ExplorationEnv, train mode), one maze."""
+
+    def __init__(self, truth, start, **kwargs):
+        super().__init__(truth, [start], **kwargs)
+
+    def step(self, action: int) -> dict:
+        plan = ReferencePlan(self.maps[0], self.pos[0], self.window, self.per_side, self.box, self.bound)
+        feasible = plan.feasible[action]
+        new = steps = 0
+        if feasible:
+            path = plan.path(plan.goal[action])
+            new, steps = self.walk(0, path), len(path) - 1
+            self.pos[0] = path[-1]
+        reward = float(new - steps) if feasible else -10.0
+        explored = self.coverage() >= self.threshold
+        after = ReferencePlan(self.maps[0], self.pos[0], self.window, self.per_side, self.box, self.bound)
+        dead_end = after.dead_end and not explored
+        reachable = True
+        if dead_end:
+            path = global_path(self.maps[0], self.pos[0], self.max_path)
+            reachable = path is not None
+            if reachable:
+                self.walk(0, path)
+                self.pos[0] = path[-1]
+        self.last_new[0] = new
+        self.round += 1
+        terminated = explored or dead_end
+        maze_over = self.coverage() >= self.threshold or (dead_end and not reachable)
+        truncated = not terminated and self.round >= self.max_rounds
+        return dict(
+            reward=reward,
+            feasible=feasible,
+            new_squares=new,
+            steps=steps,
+            dead_end=dead_end,
+            terminated=terminated,
+            truncated=truncated,
+            maze_done=maze_over or truncated,
+        )

@@ -1,0 +1,71 @@
+"""The JAX environments and the plain NumPy reference agree step by step."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mars_jax import reference
+from mars_jax.env import ExplorationEnv, SwarmEnv
+
+
+@pytest.mark.parametrize("size,k,loops", [(101, 1, 0.0), (31, 5, 0.2)])
+def test_swarm_matches_reference_round_by_round(size, k, loops):
+    env = SwarmEnv(size=size, num_agents=k)
+    params = env.default_params.replace(loop_fraction=loops)
+    step = jax.jit(env.play_round)
+    rng = np.random.default_rng(size + k)
+    global_calls = 0
+    for episode in range(2):
+        state = env.new_maze(jax.random.key(100 * k + episode), params)
+        ref = reference.ReferenceSwarm(np.asarray(state.truth), np.asarray(state.agents.pos))
+        np.testing.assert_array_equal(np.stack(ref.maps), np.asarray(state.agents.map))
+        for t in range(400 if size > 45 else 60):
+            # Mostly the greedy planner (so the maze gets explored), sometimes a random cluster.
+            actions = np.where(rng.random(k) < 0.6, -1, rng.integers(0, 25, k)).astype(np.int32)
+            state, rewards, terminated, truncated = step(state, jnp.asarray(actions), params)
+            ref_rewards, ref_term, ref_trunc = ref.play_round(actions)
+            np.testing.assert_array_equal(np.asarray(state.agents.pos), np.array(ref.pos), err_msg=f"t={t}")
+            np.testing.assert_array_equal(np.asarray(state.agents.map), np.stack(ref.maps))
+            np.testing.assert_array_equal(np.asarray(state.swarm_map), ref.swarm)
+            np.testing.assert_array_equal(np.asarray(rewards), np.array(ref_rewards, np.float32))
+            assert (bool(terminated), bool(truncated)) == (ref_term, ref_trunc)
+            for name, values in ref.metrics.items():
+                np.testing.assert_array_equal(
+                    np.asarray(getattr(state.metrics, name)), np.array(values), err_msg=name
+                )
+            if ref_term:
+                break
+        global_calls += sum(ref.metrics["global_calls"])
+    if size > 45:
+        assert global_calls > 0  # dead ends and the global planner were exercised
+
+
+def test_exploration_env_matches_reference_step_by_step():
+    env = ExplorationEnv(size=101)
+    params = env.default_params
+    step = jax.jit(env.step)
+    rng = np.random.default_rng(0)
+    state = env.new_maze(jax.random.key(3), params)
+    ref = reference.ReferenceExploration(np.asarray(state.truth), tuple(np.asarray(state.agents.pos[0])))
+    seen_dead_end = False
+    for t in range(600):
+        plan = reference.ReferencePlan(ref.maps[0], ref.pos[0])
+        # Mostly the greedy planner's cluster (it explores, reaching dead ends), sometimes a
+        # random feasible cluster, sometimes any cluster (infeasible ones cost -10).
+        u = rng.random()
+        feasible = np.flatnonzero(plan.feasible)
+        action = (
+            plan.greedy_action if u < 0.7 else int(rng.choice(feasible)) if u < 0.9 else int(rng.integers(25))
+        )
+        _, state, reward, done, info = step(jax.random.key(t), state, jnp.int32(action), params)
+        out = ref.step(action)
+        assert float(reward) == out["reward"], t
+        for name in ("feasible", "new_squares", "steps", "dead_end", "terminated", "truncated", "maze_done"):
+            assert np.asarray(info[name]).item() == out[name], (t, name)
+        seen_dead_end |= out["dead_end"]
+        if out["maze_done"] or (seen_dead_end and t > 200):
+            break
+        np.testing.assert_array_equal(np.asarray(state.agents.pos[0]), np.array(ref.pos[0]))
+        np.testing.assert_array_equal(np.asarray(state.agents.map[0]), ref.maps[0])
+    assert seen_dead_end  # the global planner was exercised
