@@ -72,10 +72,14 @@ class _Base:
             starts = jax.vmap(maze.sample_free_cell, in_axes=(0, None))(jax.random.split(k_start, k), truth)
         agents = init_agents(truth, starts, self.cfg)
         agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
+        swarm_map = jnp.max(agents.map, axis=0)
+        free = truth == maps.FREE
         return EnvState(
             truth=truth,
-            swarm_map=jnp.max(agents.map, axis=0),
+            swarm_map=swarm_map,
             agents=agents,
+            free_total=jnp.sum(free, dtype=jnp.int32),
+            free_known=jnp.sum(free & (swarm_map != maps.UNKNOWN), dtype=jnp.int32),
             metrics=zero_metrics(k),
             round=jnp.int32(0),
             local_steps=jnp.int32(0),
@@ -95,7 +99,13 @@ class _Base:
         return plan.feasible
 
     def coverage(self, state: EnvState) -> jax.Array:
-        return maps.coverage(state.swarm_map, state.truth)
+        """float32: fraction of the maze's FREE cells known to the swarm (tracked, O(1))."""
+        return state.free_known / jnp.maximum(state.free_total, 1)
+
+    @staticmethod
+    def explored(free_known: jax.Array, free_total: jax.Array, params: EnvParams) -> jax.Array:
+        """The coverage threshold is reached (compared in float32: known >= threshold * total)."""
+        return free_known.astype(jnp.float32) >= jnp.float32(params.coverage) * free_total.astype(jnp.float32)
 
     def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
         return spaces.Discrete(self.cfg.num_actions)
@@ -123,7 +133,7 @@ class SwarmEnv(_Base):
         """Agent ``i`` decides and moves (Algorithm 1's loop body). Returns (state, reward)."""
         cfg = self.cfg
         agent: AgentState = _index(state.agents, i)
-        explored = maps.coverage(state.swarm_map, state.truth) >= params.coverage
+        explored = self.explored(state.free_known, state.free_total, params)
         plan = planners.local_plan(agent.map, agent.pos, cfg)
         greedy = action < 0
         a = jnp.clip(action, 0, cfg.num_actions - 1)
@@ -146,10 +156,13 @@ class SwarmEnv(_Base):
         path = jnp.where(dead_end, global_path, local_path)
         acts = ~explored & (~dead_end | reachable)
         steps = jnp.where(acts, jnp.where(dead_end, global_steps, local_steps), 0)
-        agent_map, swarm_map, new = moves.walk(state.truth, agent.map, state.swarm_map, path, steps, cfg)
+        agent_map, scanned, swarm_map, new, new_free = moves.walk(
+            state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg
+        )
         reward = jnp.where(acts, (new - steps).astype(jnp.float32), 0.0)
         agent = agent.replace(
             map=agent_map,
+            scanned=scanned,
             pos=jnp.where(acts, path[steps], agent.pos),
             last_new=jnp.where(acts, new, agent.last_new),
         )
@@ -165,7 +178,8 @@ class SwarmEnv(_Base):
             fallbacks=m.fallbacks.at[i].add(one * fallback),
             infeasible=m.infeasible.at[i].add(one * (~greedy & ~dead_end & ~plan.feasible[a])),
         )
-        return state.replace(agents=agents, swarm_map=swarm_map, metrics=metrics), reward
+        state = state.replace(agents=agents, swarm_map=swarm_map, free_known=state.free_known + new_free)
+        return state.replace(metrics=metrics), reward
 
     def play_round(self, state: EnvState, actions: jax.Array, params: EnvParams):
         """One round without automatic reset: (state, rewards float32[k], terminated, truncated)."""
@@ -179,7 +193,7 @@ class SwarmEnv(_Base):
         k = self.cfg.num_agents
         state, rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
         state = state.replace(round=state.round + 1)
-        terminated = self.coverage(state) >= params.coverage
+        terminated = self.explored(state.free_known, state.free_total, params)
         truncated = ~terminated & (state.round >= params.max_rounds)
         return state, rewards, terminated, truncated
 
@@ -236,18 +250,24 @@ class ExplorationEnv(_Base):
         feasible = plan.feasible[action]
         path, steps = planners.local_path(plan, plan.goal[action], cfg)
         steps = jnp.where(feasible, steps, 0)
-        agent_map, swarm_map, new = moves.walk(state.truth, agent.map, state.swarm_map, path, steps, cfg)
+        agent_map, scanned, swarm_map, new, new_free = moves.walk(
+            state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg
+        )
+        free_known = state.free_known + new_free
         reward = moves.reward(feasible, new, steps, params)
         pos = jnp.where(feasible, path[steps], agent.pos)
-        explored = maps.coverage(swarm_map, state.truth) >= params.coverage
+        explored = self.explored(free_known, state.free_total, params)
         dead_end = planners.local_plan(agent_map, pos, cfg).dead_end & ~explored
 
         # The local episode ended at a dead end: the greedy global planner moves the agent on.
         g_path, g_steps, reachable = planners.greedy_global(agent_map, jnp.where(dead_end, pos, -1), cfg)
         g_steps = jnp.where(dead_end, g_steps, 0)
-        agent_map, swarm_map, g_new = moves.walk(state.truth, agent_map, swarm_map, g_path, g_steps, cfg)
+        agent_map, scanned, swarm_map, g_new, g_free = moves.walk(
+            state.truth, agent_map, scanned, swarm_map, g_path, g_steps, cfg
+        )
+        free_known = free_known + g_free
         pos = jnp.where(dead_end & reachable, g_path[g_steps], pos)
-        coverage = maps.coverage(swarm_map, state.truth)
+        coverage = free_known / jnp.maximum(state.free_total, 1)
 
         m = state.metrics
         metrics = Metrics(
@@ -258,15 +278,16 @@ class ExplorationEnv(_Base):
             fallbacks=m.fallbacks,
             infeasible=m.infeasible + (~feasible).astype(jnp.int32),
         )
-        agent = agent.replace(map=agent_map, pos=pos, last_new=new)
+        agent = agent.replace(map=agent_map, scanned=scanned, pos=pos, last_new=new)
         rounds = state.round + 1
         terminated = explored | dead_end
-        maze_over = (coverage >= params.coverage) | (dead_end & ~reachable)
+        maze_over = self.explored(free_known, state.free_total, params) | (dead_end & ~reachable)
         truncated = ~terminated & (rounds >= params.max_rounds)
         maze_done = maze_over | truncated
         state = state.replace(
             agents=_set(state.agents, 0, agent),
             swarm_map=swarm_map,
+            free_known=free_known,
             metrics=metrics,
             round=rounds,
             local_steps=jnp.where(terminated, 0, state.local_steps + 1),

@@ -143,8 +143,8 @@ def scan_patch(
     return jnp.where(seen, local, UNKNOWN).reshape(side, side).astype(CELL_DTYPE)
 
 
-def _apply_patch(grid: jax.Array, codes: jax.Array, pos: jax.Array) -> jax.Array:
-    """Merge a patch centred on ``pos`` into ``grid`` (element-wise max); off-grid cells drop."""
+def merge_patch(grid: jax.Array, codes: jax.Array, pos: jax.Array) -> jax.Array:
+    """Merge a scan patch centred on ``pos`` into ``grid`` (element-wise max); off-grid cells drop."""
     h, w = grid.shape
     radius = codes.shape[0] // 2
     rows = pos[0] - radius + jnp.arange(codes.shape[0])
@@ -162,7 +162,7 @@ def reveal(
     max_range: int = MAX_RANGE,
 ) -> jax.Array:
     """``grid`` (int8[H, W]) with one scan from ``pos`` merged in."""
-    return _apply_patch(grid, scan_patch(truth, pos, num_rays, max_range), pos)
+    return merge_patch(grid, scan_patch(truth, pos, num_rays, max_range), pos)
 
 
 def scan(truth: jax.Array, pos: jax.Array, num_rays: int = NUM_RAYS, max_range: int = MAX_RANGE) -> jax.Array:
@@ -197,7 +197,7 @@ def reveal_path(
         i, g = s
         here = (i % stride == 0) | (i == length)
         codes = scan_patch(truth, path[i], num_rays, max_range)
-        return i + 1, _apply_patch(g, jnp.where(here, codes, UNKNOWN).astype(CELL_DTYPE), path[i])
+        return i + 1, merge_patch(g, jnp.where(here, codes, UNKNOWN).astype(CELL_DTYPE), path[i])
 
     start = jnp.where(include_start, 0, 1)
     return jax.lax.while_loop(lambda s: s[0] <= length, body, (start, grid))[1]

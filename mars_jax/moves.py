@@ -17,19 +17,47 @@ from mars_jax.types import EnvConfig, EnvParams
 def walk(
     truth: jax.Array,
     agent_map: jax.Array,
+    scanned: jax.Array,
     swarm_map: jax.Array,
     path: jax.Array,
     steps: jax.Array,
     cfg: EnvConfig,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
     """Walk ``path[0..steps]`` scanning along the way (every ``cfg.scan_stride``-th cell and the
-    last); returns (agent map, swarm map, new_squares int32)."""
-    agent_map = lidar.reveal_path(
-        agent_map, truth, path, steps, cfg.scan_stride, cfg.num_rays, cfg.lidar_range, include_start=False
+    last), merging each scan into the agent's map and the swarm map.
+
+    A cell the agent has scanned from before cannot show it anything new, so only the other
+    scan cells are scanned (exactly the same maps, fewer scans). Returns (agent map, scanned,
+    swarm map, new_squares int32: cells that became known in the swarm map, new_free int32: how
+    many of them are FREE).
+    """
+    n = path.shape[0]
+    idx = jnp.arange(n)
+    stops = (idx >= 1) & (idx <= steps) & ((idx % cfg.scan_stride == 0) | (idx == steps))
+    todo = stops & ~scanned[path[:, 0], path[:, 1]]
+    rank = jnp.cumsum(todo) - 1
+    order = jnp.zeros(n, jnp.int32).at[jnp.where(todo, rank, n)].set(idx, mode="drop")
+    radius = lidar.ray_table(cfg.num_rays, cfg.lidar_range).radius
+
+    def body(s):
+        j, agent_map, swarm_map, new, new_free = s
+        cell = path[order[j]]
+        codes = lidar.scan_patch(truth, cell, cfg.num_rays, cfg.lidar_range)
+        before = maps.crop(swarm_map, cell, 2 * radius + 1, maps.WALL)  # off the grid: not new
+        fresh = (codes != maps.UNKNOWN) & (before == maps.UNKNOWN)
+        new = new + jnp.sum(fresh, dtype=jnp.int32)
+        new_free = new_free + jnp.sum(fresh & (codes == maps.FREE), dtype=jnp.int32)
+        agent_map = lidar.merge_patch(agent_map, codes, cell)
+        swarm_map = lidar.merge_patch(swarm_map, codes, cell)
+        return j + 1, agent_map, swarm_map, new, new_free
+
+    zero = jnp.int32(0)
+    count = jnp.sum(todo)
+    _, agent_map, swarm_map, new, new_free = jax.lax.while_loop(
+        lambda s: s[0] < count, body, (zero, agent_map, swarm_map, zero, zero)
     )
-    new_swarm = maps.merge(swarm_map, agent_map)
-    new_squares = jnp.sum(new_swarm != maps.UNKNOWN) - jnp.sum(swarm_map != maps.UNKNOWN)
-    return agent_map, new_swarm, new_squares.astype(jnp.int32)
+    scanned = scanned.at[path[:, 0], path[:, 1]].max(stops)
+    return agent_map, scanned, swarm_map, new, new_free
 
 
 def reward(feasible: jax.Array, new_squares: jax.Array, steps: jax.Array, params: EnvParams) -> jax.Array:

@@ -313,7 +313,7 @@ class ReferenceSwarm:
         self.truth = np.asarray(truth).copy()
         self.k = len(starts)
         self.window, self.per_side, self.box, self.bound, self.stride = window, per_side, box, bound, stride
-        self.max_path = max_path or self.truth.shape[0] ** 2 // 2
+        self.max_path = max_path or 4 * self.truth.shape[0]
         self.memory, self.comm_range, self.threshold, self.max_rounds = (
             memory,
             comm_range,
@@ -336,6 +336,12 @@ class ReferenceSwarm:
         free = self.truth == FREE
         return float((free & (self.swarm != UNKNOWN)).sum() / free.sum())
 
+    def explored(self) -> bool:
+        """known >= threshold * total, in float32 as the JAX environment compares."""
+        free = self.truth == FREE
+        known = np.float32((free & (self.swarm != UNKNOWN)).sum())
+        return bool(known >= np.float32(self.threshold) * np.float32(free.sum()))
+
     def rendezvous(self):
         pos = np.array(self.pos, float)
         old = [m.copy() for m in self.maps]
@@ -354,7 +360,7 @@ class ReferenceSwarm:
         return int((self.swarm != UNKNOWN).sum()) - before
 
     def turn(self, i, action) -> float:
-        if self.coverage() >= self.threshold:
+        if self.explored():
             return 0.0
         plan = ReferencePlan(self.maps[i], self.pos[i], self.window, self.per_side, self.box, self.bound)
         greedy = action < 0
@@ -393,7 +399,7 @@ class ReferenceSwarm:
     def play_round(self, actions):
         rewards = [self.turn(i, int(a)) for i, a in enumerate(actions)]
         self.round += 1
-        terminated = self.coverage() >= self.threshold
+        terminated = self.explored()
         return rewards, terminated, (not terminated) and self.round >= self.max_rounds
 
 
@@ -412,7 +418,7 @@ class ReferenceExploration(ReferenceSwarm):
             new, steps = self.walk(0, path), len(path) - 1
             self.pos[0] = path[-1]
         reward = float(new - steps) if feasible else -10.0
-        explored = self.coverage() >= self.threshold
+        explored = self.explored()
         after = ReferencePlan(self.maps[0], self.pos[0], self.window, self.per_side, self.box, self.bound)
         dead_end = after.dead_end and not explored
         reachable = True
@@ -425,7 +431,7 @@ class ReferenceExploration(ReferenceSwarm):
         self.last_new[0] = new
         self.round += 1
         terminated = explored or dead_end
-        maze_over = self.coverage() >= self.threshold or (dead_end and not reachable)
+        maze_over = self.explored() or (dead_end and not reachable)
         truncated = not terminated and self.round >= self.max_rounds
         return dict(
             reward=reward,

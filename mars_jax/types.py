@@ -21,7 +21,8 @@ class EnvConfig:
     num_rays / lidar_range: the LiDAR; scan_stride: scan every n-th cell of a path;
     search_box / path_bound: local feasibility and goals use BFS inside this box around the
     agent, over paths of at most ``path_bound`` steps; global_bound: longest global-planner
-    path (default size * size // 2); loop_memory: ring buffer of positions for the loop check;
+    path (default 4 * size; a longer one is walked in pieces, one decision
+    each); loop_memory: ring buffer of positions for the loop check;
     train: the paper's training MDP (no fallbacks) rather than Algorithm 1's deployment.
     """
 
@@ -68,7 +69,7 @@ class EnvConfig:
 
     @property
     def max_path(self) -> int:
-        return self.global_bound or self.size * self.size // 2
+        return self.global_bound or 4 * self.size
 
     @property
     def lattice_maze(self) -> bool:
@@ -103,6 +104,7 @@ class AgentState:
     visited: chex.Array  # int32[M, 2] positions since the last move that found new squares
     num_visited: chex.Array  # int32 positions appended since then (ring buffer of M slots)
     last_new: chex.Array  # int32 new squares found by the last move
+    scanned: chex.Array  # bool[L, L] cells this agent has scanned from (a rescan finds nothing)
 
 
 @struct.dataclass
@@ -125,6 +127,8 @@ class EnvState:
     swarm_map: chex.Array  # int8[L, L] union of what any agent has seen (U)
     agents: AgentState  # stacked over k
     metrics: Metrics
+    free_total: chex.Array  # int32 FREE cells of the maze
+    free_known: chex.Array  # int32 of them known to the swarm (coverage = free_known / free_total)
     round: chex.Array  # int32 rounds (or decisions) so far in this maze
     local_steps: chex.Array  # int32 decisions in the current local episode (single agent)
     key: chex.Array  # PRNG key used for the next reset
@@ -141,6 +145,7 @@ def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentSta
         visited=jnp.zeros((k, cfg.loop_memory, 2), jnp.int32),
         num_visited=jnp.zeros(k, jnp.int32),
         last_new=jnp.zeros(k, jnp.int32),
+        scanned=jax.vmap(lambda p: jnp.zeros(truth.shape, bool).at[p[0], p[1]].set(True))(starts),
     )
 
 

@@ -1,0 +1,130 @@
+"""Agent decisions per second of greedy-1 and greedy-k, JAX beside the NumPy reference.
+
+    python benchmarks/env_throughput.py                                  # the full grid
+    python benchmarks/env_throughput.py --sizes 100 --num-envs 512 --agents 1
+
+JAX: ``jit(vmap(SwarmEnv.play_round))`` on fresh mazes, ``--rounds`` rounds after a warm-up
+call (compilation excluded), median of repeats. Reference: ``mars_jax.reference.ReferenceSwarm``
+on the first mazes of the same batch, the same rounds. Decisions are counted from the agents'
+metrics (an agent that has finished its maze stops deciding). JSON to benchmarks/results/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
+from mars_jax import reference, rollout  # noqa: E402
+from mars_jax.env import GREEDY, SwarmEnv  # noqa: E402
+
+
+def jax_rate(env: SwarmEnv, num_envs: int, rounds: int, repeats: int, seed: int) -> tuple[float, object]:
+    params = env.default_params
+    k = env.cfg.num_agents
+    actions = jnp.full((num_envs, k), GREEDY, jnp.int32)
+    play = jax.vmap(env.play_round, in_axes=(0, 0, None))
+
+    @jax.jit
+    def run(states):
+        def body(_, s):
+            return play(s, actions, params)[0]
+
+        return jax.lax.fori_loop(0, rounds, body, states)
+
+    states = rollout.new_mazes(env, jax.random.key(seed), num_envs, params)
+    jax.block_until_ready(run(states))  # compile and warm up
+    times, decisions = [], 0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(run(states))
+        times.append(time.perf_counter() - start)
+        decisions = int(out.metrics.decisions.sum() - states.metrics.decisions.sum())
+    return decisions / statistics.median(times), states
+
+
+def reference_rate(states, k: int, rounds: int, count: int) -> float:
+    total_time, total_decisions = 0.0, 0
+    for e in range(count):
+        ref = reference.ReferenceSwarm(np.asarray(states.truth[e]), np.asarray(states.agents.pos[e]))
+        start = time.perf_counter()
+        for _ in range(rounds):
+            ref.play_round([GREEDY] * k)
+        total_time += time.perf_counter() - start
+        total_decisions += sum(ref.metrics["decisions"])
+    return total_decisions / total_time
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", default="50,100,200")
+    parser.add_argument("--num-envs", default="1,64,512,4096")
+    parser.add_argument("--agents", default="1,5", help="greedy-k swarm sizes")
+    parser.add_argument("--rounds", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--reference-mazes", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="benchmarks/results/env_throughput.json")
+    args = parser.parse_args(argv)
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")]
+        nums = [int(s) for s in args.num_envs.split(",")]
+        ks = [int(s) for s in args.agents.split(",")]
+        if min(sizes) < 15 or min(nums) < 1 or min(ks) < 1 or args.rounds < 1 or args.repeats < 1:
+            raise ValueError("sizes must be >= 15; --num-envs, --agents, --rounds, --repeats >= 1")
+    except ValueError as err:
+        print(f"env_throughput.py: error: {err}", file=sys.stderr)
+        return 2
+    info = machine()
+    print(f"env throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
+    rows = []
+    for size in sizes:
+        for k in ks:
+            env = SwarmEnv(size=size, num_agents=k)
+            ref_rate = None
+            for n in nums:
+                rate, states = jax_rate(env, n, args.rounds, args.repeats, args.seed)
+                if ref_rate is None:
+                    count = min(args.reference_mazes, n)
+                    ref_rate = reference_rate(states, k, args.rounds, count)
+                row = dict(
+                    size=size,
+                    agents=k,
+                    num_envs=n,
+                    jax_dps=rate,
+                    reference_dps=ref_rate,
+                    speedup=rate / ref_rate,
+                )
+                rows.append(row)
+                msg = (
+                    f"  L={size:<4} k={k} envs={n:<5} jax {rate:10.0f} dec/s  reference {ref_rate:8.0f} dec/s"
+                )
+                print(f"{msg}  x{rate / ref_rate:6.1f}", flush=True)
+    cols = [
+        ("size", "L"),
+        ("agents", "k"),
+        ("num_envs", "envs"),
+        ("jax_dps", "JAX decisions/s"),
+        ("reference_dps", "reference decisions/s"),
+        ("speedup", "speed-up"),
+    ]
+    print()
+    print(markdown_table(rows, cols))
+    path = write_json(
+        args.out, {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
+    )
+    print(f"\nwrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
