@@ -1,0 +1,85 @@
+"""``ExplorationEnv`` as a gymnax ``Environment`` (optional extra: ``pip install 'mars-jax[gymnax]'``).
+
+    from mars_jax.gymnax_adapter import GymnaxExploration
+    from gymnax.wrappers.purerl import LogWrapper
+    env = LogWrapper(GymnaxExploration(size=50))
+
+gymnax 0.0.x (what most JAX RL code, purejaxrl included, is written for) has a five-value
+``step``: (obs, state, reward, done, info). gymnax 1.0 returns six: (obs, state, reward,
+terminated, truncated, info). The adapter follows the installed gymnax's contract; ``info``
+always carries ``terminated`` and ``truncated``.
+
+``step`` is overridden, not ``step_env``: gymnax's own auto-reset would start a new maze at
+every local-episode end, while in the paper's MDP a dead end ends the local episode and the
+same maze goes on from where the global planner takes the agent. ``ExplorationEnv.step``
+already resets itself that way (a new maze only when a maze ends).
+"""
+
+from __future__ import annotations
+
+from importlib import metadata
+
+import jax
+import jax.numpy as jnp
+
+try:
+    from gymnax.environments import environment as _gymnax_env
+    from gymnax.environments import spaces as _gymnax_spaces
+except ImportError as err:  # pragma: no cover - depends on the optional extra
+    raise ImportError("mars_jax.gymnax_adapter needs gymnax: pip install 'mars-jax[gymnax]'") from err
+
+from mars_jax import maps
+from mars_jax.env import ExplorationEnv
+from mars_jax.types import EnvParams, EnvState
+
+GYMNAX_VERSION = metadata.version("gymnax")
+SIX_VALUE_STEP = int(GYMNAX_VERSION.split(".")[0]) >= 1
+
+
+class GymnaxExploration(_gymnax_env.Environment):
+    """The single-agent exploration MDP behind gymnax's interface."""
+
+    def __init__(self, env: ExplorationEnv | None = None, **overrides):
+        super().__init__()
+        self.env = env if env is not None else ExplorationEnv(**overrides)
+
+    @property
+    def default_params(self) -> EnvParams:
+        return self.env.default_params
+
+    def step(self, key: jax.Array, state: EnvState, action, params: EnvParams | None = None):
+        obs, state, reward, done, info = self.env.step(key, state, action, params)
+        if SIX_VALUE_STEP:
+            return obs, state, reward, info["terminated"], info["truncated"], info
+        return obs, state, reward, done, info
+
+    def reset(self, key: jax.Array, params: EnvParams | None = None):
+        return self.env.reset(key, params)
+
+    def step_env(self, key, state, action, params):
+        obs, state, reward, done, info = self.env.step(key, state, action, params)
+        return obs, state, reward, done, info
+
+    def reset_env(self, key, params):
+        return self.env.reset(key, params)
+
+    def get_obs(self, state: EnvState, params=None, key=None) -> jax.Array:
+        return self.env.observe(state)[0]
+
+    def is_terminal(self, state: EnvState, params) -> jax.Array:
+        return self.env.coverage(state) >= params.coverage
+
+    @property
+    def name(self) -> str:
+        return f"MARS-Exploration-{self.env.cfg.size}"
+
+    @property
+    def num_actions(self) -> int:
+        return self.env.cfg.num_actions
+
+    def action_space(self, params: EnvParams | None = None):
+        return _gymnax_spaces.Discrete(self.env.cfg.num_actions)
+
+    def observation_space(self, params: EnvParams | None = None):
+        w = self.env.cfg.window
+        return _gymnax_spaces.Box(0.0, 1.0, (w, w, maps.NUM_CHANNELS), jnp.float32)
