@@ -258,6 +258,8 @@ class ExplorationEnv(_Base):
         pos = jnp.where(feasible, path[steps], agent.pos)
         explored = self.explored(free_known, state.free_total, params)
         dead_end = planners.local_plan(agent_map, pos, cfg).dead_end & ~explored
+        # s' of this transition: before the global planner moves on and before any new maze.
+        final_obs = maps.encode_observation(maps.local_window(agent_map, pos, cfg.window))
 
         # The local episode ended at a dead end: the greedy global planner moves the agent on.
         g_path, g_steps, reachable = planners.greedy_global(agent_map, jnp.where(dead_end, pos, -1), cfg)
@@ -302,6 +304,7 @@ class ExplorationEnv(_Base):
             "dead_end": dead_end,
             "coverage": coverage,
             "metrics": state.metrics,
+            "final_observation": final_obs,
         }
         fresh = self.new_maze(state.key, params)
         state = jax.tree_util.tree_map(lambda a, b: jnp.where(maze_done, a, b), fresh, state)
