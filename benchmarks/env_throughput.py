@@ -64,6 +64,49 @@ def reference_rate(states, k: int, rounds: int, count: int) -> float:
     return total_decisions / total_time
 
 
+def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
+    """Where a greedy-1 round's time goes: each part of a decision timed alone, batched."""
+    from benchmarks.common import time_jax
+    from mars_jax import moves, planners
+
+    env = SwarmEnv(size=size, num_agents=1)
+    cfg, params = env.cfg, env.default_params
+    play = jax.jit(jax.vmap(env.play_round, in_axes=(0, None, None)))
+    greedy = jnp.array([GREEDY])
+    states = rollout.new_mazes(env, jax.random.key(0), num_envs, params)
+    for _ in range(warm_rounds):  # mid-exploration maps
+        states = play(states, greedy, params)[0]
+    grid, pos, scanned = states.agents.map[:, 0], states.agents.pos[:, 0], states.agents.scanned[:, 0]
+    plan_fn = jax.jit(jax.vmap(lambda g, p: planners.local_plan(g, p, cfg)))
+    plan = plan_fn(grid, pos)
+    path_fn = jax.jit(jax.vmap(lambda pl, goal: planners.local_path(pl, goal, cfg)))
+    path, steps = path_fn(plan, plan.greedy_goal)
+    global_fn = jax.jit(jax.vmap(lambda g, p: planners.greedy_global(g, p, cfg)))
+    walk_fn = jax.jit(jax.vmap(lambda t, g, s, u, pa, st: moves.walk(t, g, s, u, pa, st, cfg)))
+    parts = [
+        ("whole round (greedy-1)", lambda: play(states, greedy, params)),
+        ("local plan (box BFS, clusters)", lambda: plan_fn(grid, pos)),
+        ("local path (trace back)", lambda: path_fn(plan, plan.greedy_goal)),
+        ("global planner, no agent at a dead end", lambda: global_fn(grid, jnp.full_like(pos, -1))),
+        ("global planner, every agent", lambda: global_fn(grid, pos)),
+        (
+            "walk + scans (greedy local move)",
+            lambda: walk_fn(states.truth, grid, scanned, states.swarm_map, path, steps),
+        ),
+    ]
+    rows = [dict(part=name, size=size, num_envs=num_envs, ms=time_jax(fn) * 1e3) for name, fn in parts]
+    rows.append(
+        dict(
+            part="local move steps: mean / max",
+            size=size,
+            num_envs=num_envs,
+            ms=None,
+            note=f"{float(steps.mean()):.1f} / {int(steps.max())}",
+        )
+    )
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", default="50,100,200")
@@ -74,6 +117,9 @@ def main(argv=None) -> int:
     parser.add_argument("--reference-mazes", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", default="benchmarks/results/env_throughput.json")
+    parser.add_argument("--profile", action="store_true", help="also time the parts of a round")
+    parser.add_argument("--profile-size", type=int, default=100)
+    parser.add_argument("--profile-envs", type=int, default=512)
     args = parser.parse_args(argv)
     try:
         sizes = [int(s) for s in args.sizes.split(",")]
@@ -105,6 +151,11 @@ def main(argv=None) -> int:
                     speedup=rate / ref_rate,
                 )
                 rows.append(row)
+                # Written after every row: an interrupted run keeps what it measured.
+                write_json(
+                    args.out,
+                    {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows},
+                )
                 msg = (
                     f"  L={size:<4} k={k} envs={n:<5} jax {rate:10.0f} dec/s  reference {ref_rate:8.0f} dec/s"
                 )

@@ -22,3 +22,15 @@ def test_world_benchmark_rejects_bad_sizes(tmp_path, capsys):
     assert world.main(["--sizes", "3", "--out", str(out)]) == 2
     assert "size" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_env_throughput_benchmark_writes_json(tmp_path):
+    from benchmarks import env_throughput
+
+    out = tmp_path / "env.json"
+    argv = ["--sizes", "15", "--num-envs", "2", "--agents", "1", "--rounds", "2", "--repeats", "1"]
+    argv += ["--reference-mazes", "1", "--out", str(out)]
+    assert env_throughput.main(argv) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 1 and rows[0]["jax_dps"] > 0 and rows[0]["reference_dps"] > 0
+    assert env_throughput.main(["--sizes", "abc", "--out", str(tmp_path / "x.json")]) == 2

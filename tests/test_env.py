@@ -156,9 +156,9 @@ def test_loop_check_replaces_the_action_with_greedy_local(swarm_env):
 
 @pytest.fixture(scope="module")
 def greedy_rollouts():
-    """Greedy swarms of 1 and 3 agents on 31x31 mazes, stepped to the end of one maze."""
+    """Greedy swarms of 1 and 5 agents on 31x31 mazes, stepped to the end of one maze."""
     out = {}
-    for k in (1, 3):
+    for k in (1, 5):
         env = SwarmEnv(size=31, num_agents=k)
         params = env.default_params.replace(max_rounds=400)
         step = jax.jit(jax.vmap(env.step, in_axes=(None, 0, None, None)))
@@ -178,13 +178,13 @@ def greedy_rollouts():
     return out
 
 
-@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("k", [1, 5])
 def test_greedy_swarms_reach_the_coverage_threshold(greedy_rollouts, k):
     env, history, done_at = greedy_rollouts[k]
     assert (done_at >= 0).all(), done_at
 
 
-@pytest.mark.parametrize("k", [1, 3])
+@pytest.mark.parametrize("k", [1, 5])
 def test_invariants_along_greedy_rollouts(greedy_rollouts, k):
     env, history, done_at = greedy_rollouts[k]
     for (before, _), (after, reset) in zip(history[:-1], history[1:]):
@@ -209,8 +209,9 @@ def test_batched_step_equals_single_steps():
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
     actions = jnp.array([[GREEDY, 3], [12, GREEDY], [7, 7]])
     batched = jax.vmap(env.step, in_axes=(None, 0, 0, None))(jax.random.key(0), state, actions, params)
+    single_step = jax.jit(env.step)
     for e in range(3):
-        single = env.step(
+        single = single_step(
             jax.random.key(0), jax.tree_util.tree_map(lambda x, e=e: x[e], state), actions[e], params
         )
         for b, s in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
