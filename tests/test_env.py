@@ -273,3 +273,15 @@ def test_rollout_greedy_metrics_are_consistent():
     # Eq. 1 summed over the episode: cells the swarm learnt after the first scans, less steps.
     start_known = np.asarray((states.swarm_map != 0).sum(axis=(1, 2)))
     np.testing.assert_array_equal(out["reward"], out["known_cells"] - start_known - out["steps"])
+
+
+def test_deploy_mode_exploration_env_uses_the_fallbacks_and_masks_actions():
+    env = ExplorationEnv(size=L, train=False)
+    truth = corridor_truth()
+    state, params = start(env, truth, (22, 5))
+    known = scans(truth, [(22, 5)])
+    plan = reference.ReferencePlan(known, (22, 5))
+    np.testing.assert_array_equal(np.asarray(env.action_mask(state))[0], np.array(plan.feasible))
+    _, after, reward, done, info = jax.jit(env.step)(jax.random.key(1), state, 0, params)  # infeasible
+    assert tuple(np.asarray(after.agents.pos[0])) == plan.greedy_goal  # greedy local took over
+    assert float(reward) != -10.0 and int(after.metrics.fallbacks[0]) == 1
