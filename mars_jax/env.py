@@ -8,6 +8,8 @@ when a maze ends. ``jax.vmap`` them over keys and states to run many mazes at on
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -32,7 +34,7 @@ class _Base:
         if cfg is None:
             cfg = EnvConfig(**overrides)
         elif overrides:
-            cfg = EnvConfig(**{**cfg.__dict__, **overrides})
+            cfg = dataclasses.replace(cfg, **overrides)
         self.cfg = cfg
 
     @property

@@ -313,7 +313,7 @@ class ReferenceSwarm:
         self.truth = np.asarray(truth).copy()
         self.k = len(starts)
         self.window, self.per_side, self.box, self.bound, self.stride = window, per_side, box, bound, stride
-        self.max_path = max_path or 4 * self.truth.shape[0]
+        self.max_path = max_path or max(4 * self.truth.shape[0], bound)
         self.memory, self.comm_range, self.threshold, self.max_rounds = (
             memory,
             comm_range,

@@ -21,7 +21,7 @@ class EnvConfig:
     num_rays / lidar_range: the LiDAR; scan_stride: scan every n-th cell of a path;
     search_box / path_bound: local feasibility and goals use BFS inside this box around the
     agent, over paths of at most ``path_bound`` steps; global_bound: longest global-planner
-    path (default 4 * size; a longer one is walked in pieces, one decision
+    path (default 4 * size, at least path_bound; a longer one is walked in pieces, one decision
     each); loop_memory: ring buffer of positions for the loop check;
     train: the paper's training MDP (no fallbacks) rather than Algorithm 1's deployment.
     """
@@ -69,7 +69,8 @@ class EnvConfig:
 
     @property
     def max_path(self) -> int:
-        return self.global_bound or 4 * self.size
+        # Local paths share the buffer, so it holds at least ``path_bound`` steps.
+        return max(self.global_bound or 4 * self.size, self.path_bound)
 
     @property
     def lattice_maze(self) -> bool:

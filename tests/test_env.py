@@ -285,3 +285,28 @@ def test_deploy_mode_exploration_env_uses_the_fallbacks_and_masks_actions():
     _, after, reward, done, info = jax.jit(env.step)(jax.random.key(1), state, 0, params)  # infeasible
     assert tuple(np.asarray(after.agents.pos[0])) == plan.greedy_goal  # greedy local took over
     assert float(reward) != -10.0 and int(after.metrics.fallbacks[0]) == 1
+
+
+def test_local_path_longer_than_four_sizes_is_walked_whole():
+    """A 15x15 serpentine: a local goal 90+ steps away (past 4 * size) is reached in one move."""
+    size = 15
+    truth = np.full((size, size), W, np.int8)
+    truth[1:14:2, 1:14] = F
+    for i, r in enumerate(range(2, 13, 2)):
+        truth[r, 13 if i % 2 == 0 else 1] = F
+    known = truth.copy()
+    known[13, 13] = U  # the only unknown cell: its FREE neighbour is the only frontier
+    env = SwarmEnv(size=size, num_agents=1)
+    params = env.default_params.replace(coverage=1.0)  # 96 of 97 FREE cells known: not explored
+    state = env.new_maze(jax.random.key(0), params, jnp.asarray(truth), jnp.array([[1, 1]]))
+    state = with_map(state, known, (1, 1))
+    plan = reference.ReferencePlan(known, (1, 1))
+    action = int(np.argmax([np.asarray(plan.field)[g[0] - 1 + 31, g[1] - 1 + 31] for g in plan.goal]))
+    ref = reference.ReferenceSwarm(truth, [(1, 1)], coverage=1.0)
+    ref.maps, ref.swarm = [known.copy()], known.copy()
+    ref.turn(0, action)
+    assert ref.metrics["steps"][0] > 4 * size
+    _, after, rewards, _, _ = jax.jit(env.step)(jax.random.key(1), state, jnp.array([action]), params)
+    assert tuple(np.asarray(after.agents.pos[0])) == ref.pos[0]
+    assert int(after.metrics.steps[0]) == ref.metrics["steps"][0]
+    np.testing.assert_array_equal(np.asarray(after.agents.map[0]), ref.maps[0])
