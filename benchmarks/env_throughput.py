@@ -23,8 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
-from mars_jax import reference, rollout  # noqa: E402
+from benchmarks.common import machine, markdown_table, parse_ints, write_json  # noqa: E402
+from mars_jax import maze, reference, rollout  # noqa: E402
 from mars_jax.env import GREEDY, SwarmEnv  # noqa: E402
 
 
@@ -122,11 +122,11 @@ def main(argv=None) -> int:
     parser.add_argument("--profile-envs", type=int, default=512)
     args = parser.parse_args(argv)
     try:
-        sizes = [int(s) for s in args.sizes.split(",")]
-        nums = [int(s) for s in args.num_envs.split(",")]
-        ks = [int(s) for s in args.agents.split(",")]
-        if min(sizes) < 15 or min(nums) < 1 or min(ks) < 1 or args.rounds < 1 or args.repeats < 1:
-            raise ValueError("sizes must be >= 15; --num-envs, --agents, --rounds, --repeats >= 1")
+        sizes = parse_ints(args.sizes, "--sizes", maze.MIN_SIZE)
+        nums = parse_ints(args.num_envs, "--num-envs")
+        ks = parse_ints(args.agents, "--agents")
+        if args.rounds < 1 or args.repeats < 1 or args.reference_mazes < 1:
+            raise ValueError("--rounds, --repeats and --reference-mazes must be at least 1")
     except ValueError as err:
         print(f"env_throughput.py: error: {err}", file=sys.stderr)
         return 2

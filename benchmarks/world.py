@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, markdown_table, time_jax, time_python, write_json  # noqa: E402
+from benchmarks.common import machine, markdown_table, parse_ints, time_jax, time_python, write_json  # noqa: E402
 from mars_jax import lidar, maps, maze, paths, reference  # noqa: E402
 
 WINDOW_BOX = 45  # the local window
@@ -170,9 +170,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="benchmarks/results/world.json")
     args = parser.parse_args(argv)
     try:
-        sizes = [int(s) for s in args.sizes.split(",")]
-        for s in sizes:
-            maze.lattice(s)
+        sizes = parse_ints(args.sizes, "--sizes", maze.MIN_SIZE)
         if args.num < 1 or args.plain < 1 or args.repeats < 1:
             raise ValueError("--num, --plain and --repeats must be at least 1")
     except ValueError as err:
