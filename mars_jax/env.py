@@ -84,7 +84,6 @@ class _Base:
             free_known=jnp.sum(free & (swarm_map != maps.UNKNOWN), dtype=jnp.int32),
             metrics=zero_metrics(k),
             round=jnp.int32(0),
-            local_steps=jnp.int32(0),
             key=k_next,
         )
 
@@ -294,7 +293,6 @@ class ExplorationEnv(_Base):
             free_known=free_known,
             metrics=metrics,
             round=rounds,
-            local_steps=jnp.where(terminated, 0, state.local_steps + 1),
         )
         info = {
             "terminated": terminated,

@@ -35,10 +35,6 @@ class Lattice(NamedTuple):
     used: int  # rows/cols covered by the lattice; the rest is padding
 
     @property
-    def num_nodes(self) -> int:
-        return self.n * self.n
-
-    @property
     def num_edges(self) -> int:
         return 2 * self.n * (self.n - 1)
 

@@ -29,7 +29,7 @@ def episode_metrics(state: EnvState, terminated: jax.Array) -> dict[str, jax.Arr
         "infeasible": m.infeasible.sum(),
         "rounds": state.round,
         "known_cells": jnp.sum(state.swarm_map != 0),
-        "coverage": jnp.mean((state.swarm_map != 0) & (state.truth == 1)) / jnp.mean(state.truth == 1),
+        "coverage": state.free_known / jnp.maximum(state.free_total, 1),  # tracked by the env
         "terminated": terminated,
     }
 

@@ -131,7 +131,6 @@ class EnvState:
     free_total: chex.Array  # int32 FREE cells of the maze
     free_known: chex.Array  # int32 of them known to the swarm (coverage = free_known / free_total)
     round: chex.Array  # int32 rounds (or decisions) so far in this maze
-    local_steps: chex.Array  # int32 decisions in the current local episode (single agent)
     key: chex.Array  # PRNG key used for the next reset
 
 
