@@ -1,0 +1,223 @@
+"""The Double DQN pieces: targets, Polyak, epsilon, the replay buffer, the network, and a few
+jitted iterations on 15x15 mazes (finite loss, parameters move, no retracing)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mars_jax import dqn, maps, networks, replay
+
+
+def test_double_dqn_target_by_hand():
+    reward = jnp.array([1.0, 2.0, -10.0, 0.5])
+    terminal = jnp.array([False, True, False, False])  # row 2 truncated-or-running: bootstraps
+    q_online = jnp.array([[0.0, 5.0, 1.0], [9.0, 0.0, 0.0], [0.0, 0.0, 3.0], [2.0, 2.0, 1.0]])
+    q_target = jnp.array([[7.0, -1.0, 4.0], [1.0, 1.0, 1.0], [0.5, 0.25, 2.0], [3.0, 8.0, 0.0]])
+    y = dqn.double_dqn_targets(reward, terminal, q_online, q_target, gamma=0.9, reward_scale=0.5)
+    # argmax online: 1, 0, 2, 0 (first of the tie) -> target values -1, (terminal), 2, 3
+    expected = [0.5 * 1.0 + 0.9 * -1.0, 0.5 * 2.0, 0.5 * -10.0 + 0.9 * 2.0, 0.5 * 0.5 + 0.9 * 3.0]
+    np.testing.assert_allclose(y, expected, rtol=1e-6)
+    # Double DQN differs from plain DQN (max of the target) on row 0: 4.0 would be used there.
+    assert float(y[0]) != pytest.approx(0.5 + 0.9 * 4.0)
+
+
+def test_polyak():
+    online = {"w": jnp.array([1.0, 2.0]), "b": jnp.array(4.0)}
+    target = {"w": jnp.array([3.0, -2.0]), "b": jnp.array(0.0)}
+    one = dqn.polyak(online, target, 1.0)
+    half = dqn.polyak(online, target, 0.5)
+    np.testing.assert_array_equal(one["w"], online["w"])
+    np.testing.assert_array_equal(one["b"], online["b"])
+    np.testing.assert_allclose(half["w"], [2.0, 0.0])
+    np.testing.assert_allclose(half["b"], 2.0)
+
+
+def test_epsilon_schedule():
+    cfg = dqn.DQNConfig(epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_steps=1000)
+    eps = dqn.epsilon_schedule(cfg)
+    np.testing.assert_allclose([eps(0), eps(500), eps(1000), eps(10_000)], [1.0, 0.55, 0.1, 0.1], rtol=1e-6)
+
+
+def _transitions(start: int, n: int) -> replay.Transition:
+    ids = jnp.arange(start, start + n)
+    return replay.Transition(
+        obs=jnp.broadcast_to((ids % 3).astype(jnp.int8)[:, None, None], (n, 5, 5)),
+        action=ids.astype(jnp.int32),
+        reward=ids.astype(jnp.float32),
+        next_obs=jnp.zeros((n, 5, 5), jnp.int8),
+        terminal=ids % 2 == 0,
+    )
+
+
+def test_buffer_wraps_around():
+    buf = replay.init(10, 5)
+    buf = replay.add(buf, _transitions(0, 4))
+    assert int(buf.size) == 4 and int(buf.pointer) == 4
+    buf = replay.add(buf, _transitions(4, 4))
+    buf = replay.add(buf, _transitions(8, 4))  # ids 8, 9 fill the end; 10, 11 overwrite slots 0, 1
+    assert int(buf.size) == 10 and int(buf.pointer) == 2
+    np.testing.assert_array_equal(buf.data.action, [10, 11, 2, 3, 4, 5, 6, 7, 8, 9])
+    np.testing.assert_array_equal(buf.data.obs[:, 0, 0], np.array([10, 11, 2, 3, 4, 5, 6, 7, 8, 9]) % 3)
+    with pytest.raises(ValueError, match="does not fit"):
+        replay.add(buf, _transitions(0, 11))
+
+
+def test_buffer_samples_only_written_slots():
+    buf = replay.add(replay.init(64, 5), _transitions(100, 7))
+    batch = replay.sample(buf, jax.random.key(0), 2000)
+    seen = set(np.asarray(batch.action).tolist())
+    assert seen == set(range(100, 107))  # every written one, nothing else (slots 7.. are zeros)
+    np.testing.assert_array_equal(batch.reward, np.asarray(batch.action, np.float32))
+
+
+def test_network_shapes_and_implementations_agree():
+    obs = maps.encode_observation(jax.random.randint(jax.random.key(1), (6, 45, 45), 0, 3).astype(jnp.int8))
+    a = networks.QNetwork(features=(8, 12), implementation="im2col")
+    b = networks.QNetwork(features=(8, 12), implementation="xla")
+    params = a.init(jax.random.key(0), obs[:1])
+    other = b.init(jax.random.key(0), obs[:1])
+    assert jax.tree_util.tree_structure(params) == jax.tree_util.tree_structure(other)
+    qa, qb = a.apply(params, obs), b.apply(params, obs)
+    assert qa.shape == (6, 25) and qa.dtype == jnp.float32
+    np.testing.assert_allclose(qa, qb, rtol=1e-4, atol=1e-5)
+    # 45 -> 43 (3x3, stride 1) -> 21 (3x3, stride 2): the dense head sees 21 * 21 * 12 features.
+    assert params["params"]["Dense_0"]["kernel"].shape == (21 * 21 * 12, 25)
+
+
+def test_encode_decode_round_trip():
+    codes = jax.random.randint(jax.random.key(2), (3, 45, 45), 0, 3).astype(jnp.int8)
+    obs = networks.encode(codes)
+    np.testing.assert_array_equal(networks.decode(obs), codes)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "match"),
+    [
+        ("size", 10, "size must be an integer >= 15"),
+        ("num_envs", 0, "num_envs must be a positive integer"),
+        ("gamma", 1.5, "gamma must be a number in"),
+        ("learning_rate", -1.0, "learning_rate must be a positive number"),
+        ("buffer_size", 8, "buffer_size"),
+        ("conv", "fft", "conv must be one of"),
+        ("features", (16,), "same, non-zero length"),
+        ("tau", 0.0, "tau must be in"),
+    ],
+)
+def test_config_rejects_bad_values(key, value, match):
+    with pytest.raises(ValueError, match=match):
+        dqn.DQNConfig(**{key: value})
+
+
+@pytest.fixture(scope="session")
+def tiny_run():
+    """A compiled 15x15, 8-env configuration and 6 iterations of it (learning from the 3rd)."""
+    cfg = dqn.DQNConfig(
+        size=15,
+        num_envs=8,
+        total_steps=8 * 6,
+        buffer_size=64,
+        learning_starts=16,
+        batch_size=16,
+        maze_bank=8,
+        features=(4, 8),
+        grad_steps_per_iter=2,
+        target_period=3,
+        explore_feasible=0.5,
+    )
+    init = jax.jit(dqn.make_init(cfg))
+    run = jax.jit(chex.assert_max_traces(dqn.make_run(cfg, 3), n=1))
+    s0 = init(jax.random.key(0))
+    s1, m1 = run(s0)
+    s2, m2 = run(s1)
+    return cfg, run, s0, s1, s2, m1, m2
+
+
+def test_iterations_learn_and_count(tiny_run):
+    cfg, run, s0, s1, s2, m1, m2 = tiny_run
+    assert int(s2.iteration) == 6 and int(s2.env_steps) == 48
+    # Learning starts once 16 transitions are in (after the env step of iteration 1):
+    # iterations 1..5 take 2 gradient steps each; iteration 0 logs no loss.
+    assert int(s2.grad_steps) == 10
+    assert np.isnan(np.asarray(m1["loss"][0])) and np.isfinite(np.asarray(m1["loss"][1:])).all()
+    assert np.isfinite(np.asarray(m2["loss"])).all()
+    moved = jax.tree_util.tree_map(lambda a, b: float(jnp.abs(a - b).max()), s0.params, s2.params)
+    assert all(v > 0 for v in jax.tree_util.tree_leaves(moved))
+    # target_period 3: the target was last copied at gradient step 9, so it differs from the
+    # initial parameters.
+    dense = lambda p: p["params"]["Dense_0"]["kernel"]
+    assert not np.allclose(dense(s2.target_params), dense(s0.params))
+    assert int(s2.buffer.size) == 48 and int(s2.buffer.pointer) == 48
+    # The stored observations are the env's own (the first 8 slots are the reset observations).
+    np.testing.assert_array_equal(s2.buffer.data.obs[:8], s0.obs)
+
+
+def test_run_does_not_retrace(tiny_run):
+    cfg, run, s0, s1, s2, m1, m2 = tiny_run
+    run(s2)  # a third call with new values: assert_max_traces(n=1) raises on a retrace
+    assert run._cache_size() == 1
+
+
+def test_train_is_pure_and_vmaps_over_seeds():
+    cfg = dqn.DQNConfig(
+        size=15, num_envs=4, total_steps=4 * 3, buffer_size=16, learning_starts=4, batch_size=4,
+        maze_bank=4, features=(2, 2), grad_steps_per_iter=1,
+    )  # fmt: skip
+    train = jax.jit(dqn.make_train(cfg))
+    keys = jax.random.split(jax.random.key(7), 2)
+    both, metrics = jax.jit(jax.vmap(dqn.make_train(cfg)))(keys)
+    one, _ = train(keys[1])
+    again, _ = train(keys[1])
+    chex.assert_trees_all_equal(one.params, again.params)
+    second = jax.tree_util.tree_map(lambda x: x[1], both.params)
+    chex.assert_trees_all_close(second, one.params, rtol=1e-5, atol=1e-6)
+    assert metrics["loss"].shape == (2, 3)
+    kernels = both.params["params"]["Dense_0"]["kernel"]
+    assert not np.allclose(kernels[0], kernels[1])
+
+
+def test_explore_feasible_draws_only_feasible_clusters():
+    """With epsilon 1 and explore_feasible 1 every action is feasible."""
+    cfg = dqn.DQNConfig(
+        size=15, num_envs=16, total_steps=16 * 4, buffer_size=64, learning_starts=10**6,
+        maze_bank=8, features=(2, 2), epsilon_start=1.0, epsilon_end=1.0, explore_feasible=1.0,
+    )  # fmt: skip
+    cfg0 = dataclasses.replace(cfg, explore_feasible=0.0)
+    _, m1 = jax.jit(dqn.make_train(cfg))(jax.random.key(3))
+    _, m0 = jax.jit(dqn.make_train(cfg0))(jax.random.key(3))
+    assert float(m1["infeasible"].max()) == 0.0
+    assert float(m0["infeasible"].mean()) > 0.3  # uniform over 25 clusters: mostly infeasible
+
+
+def test_short_run_learns_to_avoid_infeasible_actions():
+    """Plain epsilon-greedy on 15x15 mazes: the greedy policy's infeasible-action rate in the
+    training MDP falls clearly below the untrained network's."""
+    from mars_jax import policies
+
+    cfg = dqn.DQNConfig(
+        size=15, num_envs=32, total_steps=32 * 150, maze_bank=32, buffer_size=4096, learning_starts=256,
+        batch_size=64, grad_steps_per_iter=2, learning_rate=1e-3, target_period=25, features=(4, 8),
+        epsilon_decay_steps=32 * 100, explore_feasible=0.0, max_rounds=60,
+    )  # fmt: skip
+    init = dqn.make_init(cfg)
+    train = dqn.make_train(cfg)
+    env = dqn.make_env(cfg)
+
+    @jax.jit
+    def before_after(key):
+        start = init(key)
+        end, metrics = train(key)
+        rate = lambda p: policies.train_mode_infeasible_rate(
+            env, start.env_params, cfg.network(), p, jax.random.key(11), 32, 20
+        )
+        return rate(start.params), rate(end.params), metrics
+
+    before, after, metrics = before_after(jax.random.key(0))
+    assert float(before) > 0.5, before
+    assert float(after) < 0.5 * float(before), (before, after)
+    assert np.isfinite(np.asarray(metrics["loss"][-50:])).all()
