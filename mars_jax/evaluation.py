@@ -1,0 +1,151 @@
+"""Batched comparisons of policies on identical mazes and starts (used by ``train.py``'s
+end-of-run report, the shipped model's quality check and ``eval.py``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import numpy as np
+
+from mars_jax import policies, rollout
+from mars_jax.env import ExplorationEnv, SwarmEnv
+from mars_jax.types import EnvConfig, EnvParams
+
+
+def run_systems(
+    systems: dict[str, tuple[SwarmEnv, policies.Policy]],
+    key: jax.Array,
+    episodes: int,
+    params: EnvParams,
+) -> dict[str, dict[str, np.ndarray]]:
+    """Roll out every system on the same ``episodes`` mazes and start cells.
+
+    All systems of one call must share the maze size; each system's env sets k. The mazes and
+    starts come from ``key`` alone (agent i of a k-agent system starts where agent i of any
+    other system with at least i + 1 agents does). Returns per-episode metric arrays.
+    """
+    out = {}
+    for name, (env, policy) in systems.items():
+        states = rollout.new_mazes(env, key, episodes, params)
+        run = jax.jit(lambda s, env=env, policy=policy: rollout.rollout(env, s, params, policy))
+        out[name] = jax.tree_util.tree_map(np.asarray, run(states))
+    return out
+
+
+def single_agent_report(
+    network: nn.Module,
+    net_params: Any,
+    size: int,
+    key: jax.Array,
+    episodes: int = 64,
+    params: EnvParams | None = None,
+    infeasible_steps: int = 50,
+) -> dict[str, float]:
+    """The trained model's quality numbers at one size: mean total reward of greedy-1, rl-1
+    (with Algorithm 1's fallbacks) and random-feasible-1 on the same unseen mazes, their ratios,
+    and the network's infeasible-action rate alone in the training MDP."""
+    params = params or EnvParams()
+    env = SwarmEnv(EnvConfig(size=size, num_agents=1, train=False))
+    systems = {
+        "greedy-1": (env, policies.greedy_policy),
+        "rl-1": (env, policies.q_argmax(network, net_params)),
+        "random-1": (env, policies.random_feasible(env)),
+    }
+    k_mazes, k_train = jax.random.split(key)
+    res = run_systems(systems, k_mazes, episodes, params)
+    report = {
+        f"{name}/{m}": float(np.mean(res[name][m])) for name in res for m in ("reward", "steps", "fallbacks")
+    }
+    report["rl/greedy reward"] = report["rl-1/reward"] / report["greedy-1/reward"]
+    report["random/greedy reward"] = report["random-1/reward"] / report["greedy-1/reward"]
+    train_env = ExplorationEnv(EnvConfig(size=size, num_agents=1, train=True))
+    rate = jax.jit(
+        lambda k: policies.train_mode_infeasible_rate(
+            train_env, params, network, net_params, k, episodes, infeasible_steps
+        )
+    )(k_train)
+    report["train-mode infeasible rate"] = float(rate)
+    return report
+
+
+def main(argv=None) -> int:
+    """``python -m mars_jax.evaluation [MODEL] --sizes 50,100,200 --episodes 64``: the model's
+    quality numbers (rl-1 and random-feasible-1 against greedy-1, train-mode infeasible rate)."""
+    import argparse
+    import json
+    import sys
+    import time
+
+    from mars_jax import checkpoint
+
+    parser = argparse.ArgumentParser(prog="python -m mars_jax.evaluation", description=main.__doc__)
+    parser.add_argument("model", nargs="?", default="checkpoints/default")
+    parser.add_argument("--sizes", default="50,100,200")
+    parser.add_argument("--episodes", type=int, default=64)
+    parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument("--out", default=None, help="JSON file for the numbers")
+    args = parser.parse_args(argv)
+    try:
+        sizes = [int(s) for s in args.sizes.split(",")]
+        if min(sizes) < 15 or args.episodes < 2:
+            raise ValueError("sizes must be >= 15 and --episodes >= 2")
+        cfg, net_params, meta = checkpoint.load_model(args.model)
+    except (ValueError, checkpoint.CheckpointError) as e:
+        print(f"evaluation: error: {e}", file=sys.stderr)
+        return 2
+    rows = []
+    for size in sizes:
+        start = time.perf_counter()
+        rep = single_agent_report(
+            cfg.network(), net_params, size, jax.random.key(args.seed + size), args.episodes
+        )
+        rep = {"size": size, "episodes": args.episodes, **rep, "wall_s": time.perf_counter() - start}
+        rows.append(rep)
+        print(
+            f"L={size:<4} greedy-1 {rep['greedy-1/reward']:9.1f}  rl-1 {rep['rl-1/reward']:9.1f} "
+            f"({rep['rl/greedy reward']:.3f} of greedy-1, {rep['rl-1/fallbacks']:.0f} fallbacks)  "
+            f"random-1 {rep['random-1/reward']:10.1f} ({rep['random/greedy reward']:.2f})  "
+            f"train-mode infeasible {rep['train-mode infeasible rate']:.3f}  [{rep['wall_s']:.0f} s]",
+            flush=True,
+        )
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump({"model": str(args.model), "meta": meta, "rows": rows}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+def make_validator(network: nn.Module, size: int, key: jax.Array, episodes: int, steps: int = 50):
+    """``validate(net_params) -> dict``: rl-1's mean reward on ``episodes`` fixed validation
+    mazes, its ratio to greedy-1's there (computed once), and the train-mode infeasible rate.
+    One compilation; used by ``train.py`` for model selection."""
+    params = EnvParams()
+    env = SwarmEnv(EnvConfig(size=size, num_agents=1, train=False))
+    train_env = ExplorationEnv(EnvConfig(size=size, num_agents=1, train=True))
+    k_mazes, k_train = jax.random.split(key)
+    states = rollout.new_mazes(env, k_mazes, episodes, params)
+    greedy = float(jax.jit(lambda s: rollout.rollout(env, s, params)["reward"].mean())(states))
+
+    @jax.jit
+    def scores(net_params):
+        rl = rollout.rollout(env, states, params, policies.q_argmax(network, net_params))["reward"].mean()
+        rate = policies.train_mode_infeasible_rate(
+            train_env, params, network, net_params, k_train, episodes, steps
+        )
+        return rl, rate
+
+    def validate(net_params) -> dict[str, float]:
+        rl, rate = scores(net_params)
+        return {
+            "val_rl_reward": float(rl),
+            "val_greedy_reward": greedy,
+            "val_ratio": float(rl) / greedy,
+            "val_infeasible": float(rate),
+        }
+
+    return validate

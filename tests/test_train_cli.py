@@ -1,0 +1,224 @@
+"""train.py end to end on tiny runs: outputs, resume, Ctrl-C, checkpoints and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import chex
+import jax
+import numpy as np
+import pytest
+import yaml
+
+import train as train_cli
+from mars_jax import checkpoint, dqn
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TINY = {
+    "size": 15,
+    "num_envs": 4,
+    "total_steps": 4 * 6,
+    "maze_bank": 4,
+    "buffer_size": 64,
+    "learning_starts": 8,
+    "batch_size": 8,
+    "features": [2, 4],
+    "log_every": 2,
+    "checkpoint_every": 2,
+    "max_rounds": 40,
+}
+
+
+@pytest.fixture
+def tiny_config(tmp_path) -> Path:
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(TINY))
+    return path
+
+
+def run_main(*argv) -> int:
+    return train_cli.main([str(a) for a in argv])
+
+
+def test_run_writes_everything_and_resume_continues(tiny_config, tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert run_main("--config", tiny_config, "--run-dir", run_dir, "--eval-episodes", 2, "--no-progress") == 0
+    for name in ("config.yaml", "metrics.csv", "metrics.jsonl", "learning_curve.png", "eval.json", "tb"):
+        assert (run_dir / name).exists(), name
+    rows = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [2, 4, 6]
+    assert checkpoint.manager(run_dir / "checkpoints").latest_step() == 6
+    cfg, params, meta = checkpoint.load_model(run_dir / "model")
+    assert cfg.size == 15 and meta["env_steps"] == 24 and meta["command"].startswith("python train.py")
+
+    # --resume with a longer run continues at iteration 6 and ends at 10.
+    capsys.readouterr()
+    argv = ["--run-dir", run_dir, "--resume", "--total-steps", 40, "--eval-episodes", 0, "--no-progress"]
+    assert run_main(*argv) == 0
+    out = capsys.readouterr().out
+    assert "resuming" in out and "from iteration 6" in out
+    rows = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [2, 4, 6, 8, 10]
+    assert checkpoint.manager(run_dir / "checkpoints").latest_step() == 10
+    resumed = checkpoint.load_model(run_dir / "model")[1]
+
+    # The same run without the interruption ends with the same parameters.
+    straight = tmp_path / "straight"
+    argv = ["--config", tiny_config, "--run-dir", straight, "--total-steps", 40, "--eval-episodes", 0]
+    assert run_main(*argv) == 0
+    chex.assert_trees_all_equal(checkpoint.load_model(straight / "model")[1], resumed)
+
+
+def test_checkpoint_round_trip_is_exact(tmp_path):
+    cfg = dqn.DQNConfig(**{**TINY, "features": tuple(TINY["features"])})
+    run = dqn.jitted_run(cfg, 2)  # shared with the train.py runs above (same traced config)
+    state, _ = run(dqn.jitted_init(cfg)(jax.random.key(3)))
+    mngr = checkpoint.manager(tmp_path / "ckpt")
+    assert checkpoint.save_run(mngr, state) == 2
+    fresh = dqn.jitted_init(cfg)(jax.random.key(99))
+    restored = checkpoint.restore_run(mngr, fresh)
+    same = jax.tree_util.tree_map(
+        lambda a, b: (
+            bool(np.array_equal(jax.random.key_data(a), jax.random.key_data(b)))
+            if jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key)
+            else bool(np.array_equal(a, b))
+        ),
+        state,
+        restored,
+    )
+    assert all(jax.tree_util.tree_leaves(same))
+    # The restored state keeps training exactly like the original (run donates its input).
+    chex.assert_trees_all_equal(run(state)[0].params, run(restored)[0].params)
+
+
+def test_model_export_and_load_errors(tmp_path):
+    cfg = dqn.DQNConfig(**{**TINY, "features": tuple(TINY["features"])})
+    params = cfg.network().init(jax.random.key(0), np.zeros((1, 45, 45, 4), np.float32))
+    path = checkpoint.export_model(tmp_path / "model", cfg, params, {"note": "x"})
+    cfg2, params2, meta = checkpoint.load_model(path)
+    assert cfg2 == cfg and meta["note"] == "x"
+    chex.assert_trees_all_equal(params2, params)
+    with pytest.raises(checkpoint.CheckpointError, match="not found"):
+        checkpoint.load_model(tmp_path / "nope")
+    (path / "model.json").write_text("{not json")
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+        checkpoint.load_model(path)
+
+
+def _bad(tmp_path, tiny_config):
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("precious")
+    malformed = tmp_path / "bad.yaml"
+    malformed.write_text("size: [15\nnum_envs: 4\n")
+    unknown = tmp_path / "unknown.yaml"
+    unknown.write_text("lerning_rate: 0.1\n")
+    return existing, malformed, unknown
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        ("unknown_override", "unknown config key 'lerning_rate' in the overrides (did you mean"),
+        ("unknown_yaml_key", "did you mean 'learning_rate'?"),
+        ("small_size", "size must be an integer >= 15"),
+        ("bad_num_envs", "argument --num-envs: invalid int value: 'abc'"),
+        ("zero_num_envs", "num_envs must be a positive integer"),
+        ("bad_override_type", "gamma must be a number"),
+        ("override_form", "is not of the form key=value"),
+        ("malformed_yaml", "malformed YAML"),
+        ("missing_config", "config file not found"),
+        ("existing_run_dir", "exists; pass --resume"),
+        ("resume_nothing", "no run to continue"),
+    ],
+)
+def test_bad_input_one_line_exit_2(case, message, tmp_path, tiny_config, capsys):
+    existing, malformed, unknown = _bad(tmp_path, tiny_config)
+    run = ["--config", tiny_config, "--run-dir", tmp_path / "new"]
+    argv = {
+        "unknown_override": [*run, "lerning_rate=0.1"],
+        "unknown_yaml_key": ["--config", unknown, "--run-dir", tmp_path / "new"],
+        "small_size": [*run, "--size", 10],
+        "bad_num_envs": [*run, "--num-envs", "abc"],
+        "zero_num_envs": [*run, "--num-envs", 0],
+        "bad_override_type": [*run, "gamma=high"],
+        "override_form": [*run, "gamma"],
+        "malformed_yaml": ["--config", malformed, "--run-dir", tmp_path / "new"],
+        "missing_config": ["--config", tmp_path / "missing.yaml", "--run-dir", tmp_path / "new"],
+        "existing_run_dir": ["--config", tiny_config, "--run-dir", existing],
+        "resume_nothing": ["--config", tiny_config, "--run-dir", tmp_path / "empty", "--resume"],
+    }[case]
+    capsys.readouterr()
+    assert run_main(*argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("train.py: error: ") and message in err, err
+    assert not (tmp_path / "new").exists()
+    assert (existing / "keep.txt").read_text() == "precious" and sorted(os.listdir(existing)) == ["keep.txt"]
+
+
+def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config):
+    run_dir = tmp_path / "run"
+    cfg = yaml.safe_load(tiny_config.read_text())
+    cfg.update(total_steps=4 * 4000, log_every=2, checkpoint_every=10_000)
+    long_config = tmp_path / "long.yaml"
+    long_config.write_text(yaml.safe_dump(cfg))
+    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(long_config), "--run-dir", str(run_dir)]
+    pipe = subprocess.PIPE
+    proc = subprocess.Popen([*cmd, "--no-progress"], cwd=ROOT, stdout=pipe, stderr=pipe, text=True)
+    metrics = run_dir / "metrics.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (metrics.is_file() and metrics.read_text().count("\n") >= 1):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == train_cli.EXIT_INTERRUPTED, err
+    assert "checkpoint saved" in out and "--resume" in out
+    saved = checkpoint.manager(run_dir / "checkpoints").latest_step()
+    assert saved is not None and saved >= 2
+    rows = [json.loads(ln) for ln in metrics.read_text().splitlines()]
+    assert rows[-1]["iteration"] == saved  # nothing after the checkpoint is lost or orphaned
+    # Resume (with a shorter total so the test ends quickly).
+    done = subprocess.run(
+        [*cmd, "--resume", "--total-steps", str(4 * (saved + 4)), "--eval-episodes", "0", "--no-progress"],
+        cwd=ROOT, capture_output=True, text=True, timeout=180,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert f"from iteration {saved}" in done.stdout
+    assert checkpoint.manager(run_dir / "checkpoints").latest_step() == saved + 4
+
+
+def test_model_selection_keeps_the_best_validated_parameters(tiny_config, tmp_path):
+    run_dir = tmp_path / "run"
+    argv = ["--config", tiny_config, "--run-dir", run_dir, "--eval-episodes", 0]
+    argv += ["eval_every=2", "eval_episodes=2"]
+    assert run_main(*argv) == 0
+    rows = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert all("val_ratio" in r and "val_infeasible" in r for r in rows)  # every 2 iterations
+    best = json.loads((run_dir / "best.json").read_text())
+    scores = [r["val_ratio"] - (0.0 if r["val_infeasible"] < 0.05 else 10.0) for r in rows]
+    assert best["iteration"] == rows[int(np.argmax(scores))]["iteration"]
+    meta = json.loads((run_dir / "model" / "model.json").read_text())
+    assert meta["iteration"] == best["iteration"] and meta["validation"]["val_ratio"] == best["val_ratio"]
+    assert meta["run"]["iteration"] == 6  # the whole run's cost is recorded beside the selection
+
+
+def test_shipped_configs_and_model_load():
+    from mars_jax import config as config_lib
+
+    default = config_lib.build(config_lib.load_yaml(ROOT / "configs" / "default.yaml"))
+    paper = config_lib.build(config_lib.load_yaml(ROOT / "configs" / "paper.yaml"))
+    assert default.num_envs == 512 and default.size == 50
+    table_i = (paper.size, paper.learning_rate, paper.gamma, paper.tau, paper.env_steps_per_iter)
+    assert table_i == (200, 1e-4, 1.0, 1.0, 5)
+    assert paper.features == (64, 64) and paper.strides == (1, 2)
+    cfg, params, meta = checkpoint.load_model(ROOT / "checkpoints" / "default")
+    assert meta["command"] == "python train.py --num-envs 512"
+    q = cfg.network().apply(params, np.zeros((2, 45, 45, 4), np.float32))
+    assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()

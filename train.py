@@ -1,0 +1,406 @@
+"""Train the MARS local planner (Double DQN) against thousands of batched mazes.
+
+    python train.py --num-envs 512                       # configs/default.yaml, about 25 min on 2 CPU cores
+    python train.py --config configs/paper.yaml          # the paper's Table I at 200x200 (GPU scale)
+    python train.py --size 100 learning_rate=1e-4 features=[32,32]   # any config key as key=value
+    python train.py --run-dir runs/default --resume      # continue an interrupted run
+
+A run directory holds config.yaml, metrics.csv / metrics.jsonl, TensorBoard events (tb/),
+checkpoints/ (orbax, the whole run state), model/ (the exported network), learning_curve.png
+and eval.json. Ctrl-C saves a checkpoint and exits; --resume continues from the latest one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shlex
+import signal
+import sys
+import time
+from pathlib import Path
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class UsageError(Exception):
+    """Bad input: printed as one line, exit code 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2 (argparse prints the usage too)
+        raise UsageError(message)
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="train.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", default="configs/default.yaml", help="YAML file of config keys")
+    p.add_argument("--num-envs", type=int, help="mazes stepped in parallel (config key num_envs)")
+    p.add_argument("--size", type=int, help="maze side L (config key size)")
+    p.add_argument("--total-steps", type=float, help="env transitions in all (config key total_steps)")
+    p.add_argument("--seed", type=int, help="PRNG seed (config key seed)")
+    p.add_argument("--run-dir", help="where the run is written (default runs/<config>-L<size>-s<seed>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    p.add_argument("--eval-episodes", type=int, default=32, help="mazes for the final report (0: none)")
+    p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="override any config key")
+    return p
+
+
+def resolve_config(args):
+    """(DQNConfig, run_dir): the YAML file, then flags, then key=value overrides."""
+    from mars_jax import config as config_lib
+
+    values = config_lib.load_yaml(args.config)
+    flags = {"num_envs": args.num_envs, "size": args.size, "total_steps": args.total_steps, "seed": args.seed}
+    values.update(config_lib.check_keys({k: v for k, v in flags.items() if v is not None}, "the flags"))
+    values.update(config_lib.parse_overrides(args.overrides))
+    cfg = config_lib.build(values)
+    run_dir = Path(args.run_dir or f"runs/{Path(args.config).stem}-L{cfg.size}-s{cfg.seed}")
+    return cfg, run_dir
+
+
+def check_run_dir(cfg, run_dir: Path, args):
+    """Decide whether to start, resume or refuse; returns the config the run will use."""
+    from mars_jax import config as config_lib
+
+    saved = run_dir / "config.yaml"
+    if args.resume:
+        if not saved.is_file():
+            raise UsageError(f"--resume: no run to continue in {run_dir} (no config.yaml)")
+        old = config_lib.build(config_lib.load_yaml(saved))
+        changed = [k for k, v in cfg.to_dict().items() if v != old.to_dict()[k] and k != "total_steps"]
+        explicit = set(config_lib.parse_overrides(args.overrides)) | {
+            k
+            for k, v in {"num_envs": args.num_envs, "size": args.size, "seed": args.seed}.items()
+            if v is not None
+        }
+        clash = [k for k in changed if k in explicit]
+        if clash:
+            raise UsageError(f"--resume: {clash[0]} differs from the saved run's config ({saved})")
+        # The saved run's settings win; only total_steps may be extended.
+        total = cfg.total_steps if args.total_steps is not None else old.total_steps
+        return config_lib.build({**old.to_dict(), "total_steps": total})
+    if run_dir.exists() and any(run_dir.iterdir()) and not args.overwrite:
+        raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or --overwrite")
+    return cfg
+
+
+class MetricsLog:
+    """Appends one row per logged chunk to metrics.csv, metrics.jsonl and TensorBoard."""
+
+    COLUMNS = [
+        "iteration", "env_steps", "grad_steps", "wall_s", "env_steps_per_s", "epsilon", "reward",
+        "infeasible", "dead_end", "loss", "q", "mazes", "maze_return", "maze_coverage", "maze_decisions",
+        "val_ratio", "val_infeasible",
+    ]  # fmt: skip
+
+    def __init__(self, run_dir: Path, resume_from: int | None):
+        self.csv = run_dir / "metrics.csv"
+        self.jsonl = run_dir / "metrics.jsonl"
+        if resume_from is not None:  # drop rows written after the checkpoint we resume from
+            for path in (self.csv, self.jsonl):
+                if path.is_file():
+                    lines = path.read_text().splitlines()
+                    keep = [ln for ln in lines if not _row_after(ln, resume_from, path.suffix)]
+                    path.write_text("".join(ln + "\n" for ln in keep))
+        if not self.csv.is_file():
+            self.csv.write_text(",".join(self.COLUMNS) + "\n")
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(run_dir / "tb"))
+        except ImportError:
+            self.tb = None
+
+    def write(self, row: dict):
+        with self.csv.open("a") as f:
+            f.write(",".join(_fmt(row.get(c)) for c in self.COLUMNS) + "\n")
+        with self.jsonl.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        if self.tb is not None:
+            for k, v in row.items():
+                if k not in ("iteration", "env_steps") and v is not None and v == v:
+                    self.tb.add_scalar(f"train/{k}", v, row["env_steps"])
+            self.tb.flush()
+
+    def close(self):
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and v != v):
+        return ""
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def _row_after(line: str, iteration: int, suffix: str) -> bool:
+    try:
+        it = json.loads(line)["iteration"] if suffix == ".jsonl" else int(line.split(",")[0])
+    except (ValueError, KeyError, IndexError):
+        return False  # the header
+    return it > iteration
+
+
+def summarise_chunk(m: dict, rs, wall: float, dt: float, cfg) -> dict:
+    import numpy as np
+
+    m = {k: np.asarray(v, np.float64) for k, v in m.items()}
+    mazes = float(m["mazes"].sum())
+    per_maze = lambda k: float(m[k].sum() / mazes) if mazes else float("nan")
+    loss = m["loss"][~np.isnan(m["loss"])]
+    q = m["q"][~np.isnan(m["q"])]
+    return {
+        "iteration": int(rs.iteration),
+        "env_steps": int(rs.env_steps),
+        "grad_steps": int(rs.grad_steps),
+        "wall_s": round(wall, 2),
+        "env_steps_per_s": len(m["reward"]) * cfg.steps_per_iter / dt,
+        "epsilon": float(m["epsilon"][-1]),
+        "reward": float(m["reward"].mean()),
+        "infeasible": float(m["infeasible"].mean()),
+        "dead_end": float(m["dead_end"].mean()),
+        "loss": float(loss.mean()) if loss.size else float("nan"),
+        "q": float(q.mean()) if q.size else float("nan"),
+        "mazes": int(mazes),
+        "maze_return": per_maze("maze_return"),
+        "maze_coverage": per_maze("maze_coverage"),
+        "maze_decisions": per_maze("maze_decisions"),
+    }
+
+
+def plot_learning_curve(run_dir: Path) -> Path | None:
+    """learning_curve.png from metrics.jsonl: maze return, infeasible rate, loss, epsilon."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    rows = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines() if ln.strip()]
+    if not rows:
+        return None
+    x = np.array([r["env_steps"] for r in rows]) / 1e6
+    get = lambda k: np.array([np.nan if r.get(k) is None else r[k] for r in rows], float)
+    fig, axes = plt.subplots(2, 3, figsize=(14, 6.5), sharex=True)
+    panels = [
+        ("maze_return", "return per maze (Eq. 1, with global moves)"),
+        ("infeasible", "infeasible-action rate"),
+        ("val_ratio", "validation: rl-1 / greedy-1 reward"),
+        ("loss", "Huber loss"),
+        ("maze_coverage", "coverage when a maze ends"),
+        ("q", "mean Q of the taken actions (scaled)"),
+    ]
+    for ax, (key, title) in zip(axes.flat, panels, strict=True):
+        y = get(key)
+        keep = ~np.isnan(y)
+        ax.plot(x[keep], y[keep], "o-" if key == "val_ratio" else "-", lw=1.2, ms=3)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    ax2 = axes[0, 1].twinx()
+    ax2.plot(x, get("epsilon"), color="tab:gray", lw=0.8, ls="--")
+    ax2.set_ylabel("epsilon (dashed)", fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("env steps (millions)")
+    fig.suptitle(f"mars_jax Double DQN: {run_dir.name}", fontsize=11)
+    fig.tight_layout()
+    out = run_dir / "learning_curve.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def train(args) -> int:
+    cfg, run_dir = resolve_config(args)
+    cfg = check_run_dir(cfg, run_dir, args)
+    if args.eval_episodes < 0:
+        raise UsageError(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
+
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from mars_jax import checkpoint, dqn, evaluation
+    from mars_jax import config as config_lib
+
+    if args.overwrite and run_dir.exists() and not args.resume:
+        import shutil
+
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_lib.dump(cfg, run_dir / "config.yaml")
+    mngr = checkpoint.manager(run_dir / "checkpoints")
+
+    state = dqn.jitted_init(cfg)(jax.random.key(cfg.seed))
+    wall_before = 0.0
+    resume_from = None
+    if args.resume and mngr.latest_step() is not None:
+        state = checkpoint.restore_run(mngr, state)
+        resume_from = int(state.iteration)
+        prev = (
+            (run_dir / "metrics.jsonl").read_text().splitlines()
+            if (run_dir / "metrics.jsonl").is_file()
+            else []
+        )
+        rows = [json.loads(ln) for ln in prev if ln.strip() and json.loads(ln)["iteration"] <= resume_from]
+        wall_before = rows[-1]["wall_s"] if rows else 0.0
+        print(f"resuming {run_dir} from iteration {resume_from} ({int(state.env_steps):,} env steps)")
+    elif args.resume:
+        resume_from = 0
+        print(f"resuming {run_dir}: no checkpoint yet, starting from iteration 0")
+    log = MetricsLog(run_dir, resume_from)
+
+    total = cfg.num_iterations
+    chunk = cfg.log_every
+    validate = None
+    best_file = run_dir / "best.json"
+    best = json.loads(best_file.read_text()) if args.resume and best_file.is_file() else None
+    if cfg.eval_every:
+        validate = evaluation.make_validator(
+            cfg.network(), cfg.size, jax.random.fold_in(jax.random.key(cfg.seed), 777), cfg.eval_episodes
+        )
+
+    def meta(wall: float) -> dict:
+        return {
+            "command": "python train.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+            "wall_s": round(wall, 1),
+            "machine": f"{platform.processor() or platform.machine()}, {jax.devices()[0].platform}",
+            "jax": jax.__version__,
+            "date": time.strftime("%Y-%m-%d"),
+            "env_steps": int(state.env_steps),
+            "grad_steps": int(state.grad_steps),
+            "iteration": int(state.iteration),
+        }
+
+    def select(row: dict) -> None:
+        """Validate, and export the parameters when they are the best so far (model selection:
+        the highest rl-1 / greedy-1 reward among those with a train-mode infeasible rate < 5%)."""
+        nonlocal best
+        v = validate(state.params)
+        row.update(val_ratio=v["val_ratio"], val_infeasible=v["val_infeasible"])
+        score = v["val_ratio"] - (0.0 if v["val_infeasible"] < 0.05 else 10.0)
+        if best is None or score > best["score"]:
+            best = {"score": score, "iteration": int(state.iteration), **v}
+            info = {**meta(row["wall_s"]), "validation": v}
+            checkpoint.export_model(run_dir / "model", cfg, state.params, info)
+            best_file.write_text(json.dumps(best, indent=2) + "\n")
+
+    interrupted = False
+
+    def on_sigint(signum, frame):
+        nonlocal interrupted
+        if interrupted:  # a second Ctrl-C: give up at once
+            raise KeyboardInterrupt
+        interrupted = True
+
+    old_handler = signal.signal(signal.SIGINT, on_sigint)
+    print(
+        f"training {cfg.num_envs} envs at {cfg.size}x{cfg.size}: {total:,} iterations, "
+        f"{total * cfg.steps_per_iter:,} env steps -> {run_dir}"
+    )
+    bar = tqdm(
+        total=total, initial=int(state.iteration), unit="it", dynamic_ncols=True, disable=args.no_progress
+    )
+    t_start = time.perf_counter()
+    last_saved = int(state.iteration)
+    postfix = {"ret": "-", "cov": "-"}  # per-maze numbers: the latest chunk in which mazes ended
+    try:
+        while int(state.iteration) < total and not interrupted:
+            n = min(chunk, total - int(state.iteration))
+            t0 = time.perf_counter()
+            state, metrics = dqn.jitted_run(cfg, n)(state)  # the last chunk may be shorter
+            metrics = jax.device_get(metrics)
+            dt = time.perf_counter() - t0
+            row = summarise_chunk(metrics, state, wall_before + time.perf_counter() - t_start, dt, cfg)
+            if not (np.isfinite(row["loss"]) or np.isnan(row["loss"])):
+                raise FloatingPointError(f"loss is {row['loss']} at iteration {row['iteration']}")
+            it = int(state.iteration)
+            if validate is not None and (it // cfg.eval_every > (it - n) // cfg.eval_every or it >= total):
+                select(row)
+                postfix["val"] = f"{row['val_ratio']:.2f}"
+            if row["mazes"]:
+                postfix["ret"] = f"{row['maze_return']:.0f}"
+                postfix["cov"] = f"{row['maze_coverage']:.2f}"
+            log.write(row)
+            bar.update(n)
+            postfix.update(
+                loss=f"{row['loss']:.3g}",
+                eps=f"{row['epsilon']:.2f}",
+                inf=f"{row['infeasible']:.2f}",
+                sps=f"{row['env_steps_per_s']:,.0f}",
+            )
+            bar.set_postfix(postfix, refresh=False)
+            if args.no_progress:
+                print(json.dumps(row), flush=True)
+            if it - last_saved >= cfg.checkpoint_every or it >= total:
+                checkpoint.save_run(mngr, state)
+                last_saved = it
+    finally:
+        bar.close()
+        signal.signal(signal.SIGINT, old_handler)
+    if int(state.iteration) != last_saved:
+        checkpoint.save_run(mngr, state)
+    log.close()
+    plot_learning_curve(run_dir)
+    wall = wall_before + time.perf_counter() - t_start
+    if interrupted:
+        print(
+            f"interrupted at iteration {int(state.iteration)}: checkpoint saved in {run_dir / 'checkpoints'};"
+            " "
+            f"continue with: python train.py --run-dir {run_dir} --resume"
+        )
+        return EXIT_INTERRUPTED
+
+    if validate is None:
+        checkpoint.export_model(run_dir / "model", cfg, state.params, meta(wall))
+    else:  # model/ holds the best validated parameters; record the whole run's cost there too
+        info = json.loads((run_dir / "model" / checkpoint.MODEL_FILE).read_text())
+        info["run"] = meta(wall)
+        (run_dir / "model" / checkpoint.MODEL_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        state = state.replace(params=checkpoint.load_model(run_dir / "model")[1])
+        print(
+            f"best validation at iteration {best['iteration']}: rl-1 / greedy-1 {best['val_ratio']:.3f}, "
+            f"train-mode infeasible {best['val_infeasible']:.3f}"
+        )
+    print(
+        f"done in {wall / 60:.1f} min; model in {run_dir / 'model'}, "
+        f"curve in {run_dir / 'learning_curve.png'}"
+    )
+    if args.eval_episodes:
+        report = evaluation.single_agent_report(
+            cfg.network(), state.params, cfg.size, jax.random.key(cfg.seed + 10_000), args.eval_episodes
+        )
+        (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
+        print(
+            f"unseen {cfg.size}x{cfg.size} mazes ({args.eval_episodes}): rl-1 / greedy-1 reward "
+            f"{report['rl/greedy reward']:.3f}, "
+            f"random-feasible-1 / greedy-1 {report['random/greedy reward']:.3f}, "
+            f"train-mode infeasible rate {report['train-mode infeasible rate']:.3f}"
+        )
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return train(args)
+    except UsageError as e:
+        print(f"train.py: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except ValueError as e:  # ConfigError, CheckpointError
+        if type(e).__name__ in ("ConfigError", "CheckpointError"):
+            print(f"train.py: error: {e}", file=sys.stderr)
+            return EXIT_USAGE
+        raise
+    except FloatingPointError as e:
+        print(f"train.py: error: {e}; the last good checkpoint is kept", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
