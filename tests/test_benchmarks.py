@@ -34,3 +34,22 @@ def test_env_throughput_benchmark_writes_json(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 1 and rows[0]["jax_dps"] > 0 and rows[0]["reference_dps"] > 0
     assert env_throughput.main(["--sizes", "abc", "--out", str(tmp_path / "x.json")]) == 2
+
+
+def test_train_throughput_benchmark_writes_json(tmp_path, capsys):
+    import yaml
+
+    from benchmarks import train_throughput
+
+    config = tmp_path / "tiny.yaml"
+    tiny = dict(size=15, num_envs=4, maze_bank=4, buffer_size=64, batch_size=8, features=[2, 4])
+    config.write_text(yaml.safe_dump(tiny))
+    out = tmp_path / "train.json"
+    argv = ["--config", str(config), "--num-envs", "4", "--repeats", "1", "--skip-network", "--out", str(out)]
+    assert train_throughput.main(argv) == 0
+    payload = json.loads(out.read_text())
+    (row,) = payload["trainer"]
+    assert row["num_envs"] == 4 and row["env_steps_per_s"] > 0 and row["grad_steps_per_s"] > 0
+    assert payload["matmul_gflops"] > 0
+    assert train_throughput.main(["--num-envs", "0", "--out", str(tmp_path / "x.json")]) == 2
+    assert "--num-envs" in capsys.readouterr().err and not (tmp_path / "x.json").exists()

@@ -1,0 +1,187 @@
+"""Trainer throughput: env steps/s and gradient steps/s at several batch sizes, the Q-network's
+FLOP rate beside a matrix-multiply peak measured in the same run, and the CNN implementations.
+
+    python benchmarks/train_throughput.py                      # envs 64, 512, 2048 at 50x50
+    python benchmarks/train_throughput.py --num-envs 512 --config configs/paper.yaml
+
+Timed (median of repeats after a warm-up call, compilation excluded):
+- "collect": one batched env step with epsilon-greedy acting (network forward on num_envs
+  observations + ``ExplorationEnv.step``), i.e. an iteration with no gradient step;
+- "learn": one gradient step (Double DQN loss: forward on s, forward on s' with the online and
+  target nets, backward), from the config's batch size;
+- the network alone: forward at num_envs, gradient at the batch size, for each implementation
+  (im2col + matmul vs XLA's convolution) and dtype, with FLOP rates from XLA's cost analysis.
+JSON to benchmarks/results/train_throughput.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.common import machine, markdown_table, parse_ints, time_jax, write_json  # noqa: E402
+from mars_jax import config as config_lib  # noqa: E402
+from mars_jax import dqn, networks  # noqa: E402
+
+
+def flops_of(fn, *args) -> float:
+    """FLOPs of one call of the jitted ``fn`` by XLA's cost analysis (0 when unavailable)."""
+    try:
+        cost = jax.jit(fn).lower(*args).compile().cost_analysis()
+        if isinstance(cost, list):
+            cost = cost[0]
+        return float(cost.get("flops", 0.0))
+    except Exception:  # cost analysis is best effort across backends
+        return 0.0
+
+
+def matmul_peak(n: int = 2048, repeats: int = 5) -> float:
+    """FLOP/s of an n x n float32 matmul (this machine's practical peak)."""
+    a = jax.random.normal(jax.random.key(0), (n, n), jnp.float32)
+    f = jax.jit(lambda a: a @ a)
+    return 2 * n**3 / time_jax(f, a, repeats=repeats)
+
+
+def network_rows(cfg: dqn.DQNConfig, num_envs: int, peak: float, repeats: int) -> list[dict]:
+    rows = []
+    obs_codes = jax.random.randint(jax.random.key(1), (max(num_envs, cfg.batch_size), 45, 45), 0, 3)
+    for impl in networks.IMPLEMENTATIONS:
+        for dtype in (jnp.float32, jnp.bfloat16):
+            net = dataclasses.replace(dataclasses.replace(cfg, conv=impl).network(), dtype=dtype)
+            params = net.init(jax.random.key(0), jnp.zeros((1, 45, 45, 4)))
+            obs = networks.encode(obs_codes[:num_envs].astype(jnp.int8))
+            fwd = lambda p, o, net=net: net.apply(p, o)
+            batch = obs[: cfg.batch_size] if num_envs >= cfg.batch_size else obs
+            grad = lambda p, o, net=net: jax.grad(lambda p: net.apply(p, o).mean())(p)
+            t_fwd = time_jax(jax.jit(fwd), params, obs, repeats=repeats)
+            t_grad = time_jax(jax.jit(grad), params, batch, repeats=repeats)
+            f_fwd, f_grad = flops_of(fwd, params, obs), flops_of(grad, params, batch)
+            rows.append(
+                dict(
+                    conv=impl,
+                    dtype=jnp.dtype(dtype).name,
+                    forward_batch=int(obs.shape[0]),
+                    forward_ms=t_fwd * 1e3,
+                    forward_gflops=f_fwd / t_fwd / 1e9,
+                    forward_of_peak=f_fwd / t_fwd / peak,
+                    grad_batch=int(batch.shape[0]),
+                    grad_ms=t_grad * 1e3,
+                    grad_gflops=f_grad / t_grad / 1e9,
+                    grad_of_peak=f_grad / t_grad / peak,
+                )
+            )
+            print(
+                f"  net {impl:7s} {rows[-1]['dtype']:8s} forward[{obs.shape[0]}] {t_fwd * 1e3:7.1f} ms "
+                f"({rows[-1]['forward_of_peak']:.1%} of peak)  grad[{batch.shape[0]}] {t_grad * 1e3:7.1f} ms "
+                f"({rows[-1]['grad_of_peak']:.1%})",
+                flush=True,
+            )
+    return rows
+
+
+def trainer_row(cfg: dqn.DQNConfig, repeats: int) -> dict:
+    """Time one collect-only iteration and one learn-only iteration of the real trainer."""
+    collect_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=0)
+    learn_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=1, learning_starts=0)
+    state = jax.jit(dqn.make_init(collect_cfg))(jax.random.key(0))
+    collect = jax.jit(dqn.make_iteration(collect_cfg))
+    for _ in range(3):  # a few steps into the mazes
+        state, _ = collect(state)
+    t_collect = time_jax(collect, state, repeats=repeats)
+    full = jax.jit(dqn.make_iteration(learn_cfg))
+    t_full = time_jax(full, state, repeats=repeats)
+    t_learn = max(t_full - t_collect, 1e-9)
+    return dict(
+        num_envs=cfg.num_envs,
+        size=cfg.size,
+        batch_size=cfg.batch_size,
+        collect_ms=t_collect * 1e3,
+        env_steps_per_s=cfg.num_envs / t_collect,
+        learn_ms=t_learn * 1e3,
+        grad_steps_per_s=1.0 / t_learn,
+        config_iteration_ms=(cfg.env_steps_per_iter * t_collect + cfg.grad_steps_per_iter * t_learn) * 1e3,
+    )
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", default="configs/default.yaml")
+    parser.add_argument("--num-envs", default="64,512,2048")
+    parser.add_argument("--size", type=int, default=None, help="maze side (default: the config's)")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--skip-network", action="store_true", help="only the trainer rows")
+    parser.add_argument("--out", default="benchmarks/results/train_throughput.json")
+    args = parser.parse_args(argv)
+    try:
+        nums = parse_ints(args.num_envs, "--num-envs")
+        if args.repeats < 1:
+            raise ValueError("--repeats must be at least 1")
+        values = config_lib.load_yaml(args.config)
+        if args.size is not None:
+            values["size"] = args.size
+        base = config_lib.build(values)
+    except ValueError as err:
+        print(f"train_throughput.py: error: {err}", file=sys.stderr)
+        return 2
+    info = machine()
+    print(f"train throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
+    peak = matmul_peak()
+    print(f"  matmul peak (2048^2 float32): {peak / 1e9:.0f} GFLOP/s", flush=True)
+    payload = {"benchmark": "train_throughput", "machine": info, "args": vars(args)}
+    payload["matmul_gflops"] = peak / 1e9
+    rows = []
+    for n in nums:
+        cfg = dataclasses.replace(base, num_envs=n, buffer_size=max(base.buffer_size, n))
+        row = trainer_row(cfg, args.repeats)
+        rows.append(row)
+        payload["trainer"] = rows
+        write_json(args.out, payload)
+        print(
+            f"  envs={n:<5} collect {row['collect_ms']:7.1f} ms ({row['env_steps_per_s']:8.0f} env steps/s)  "
+            f"learn {row['learn_ms']:7.1f} ms ({row['grad_steps_per_s']:5.1f} grad steps/s)",
+            flush=True,
+        )
+    if not args.skip_network:
+        payload["network"] = network_rows(base, 512 if 512 in nums else nums[0], peak, args.repeats)
+        write_json(args.out, payload)
+    print()
+    print(
+        markdown_table(
+            rows,
+            [
+                ("num_envs", "envs"),
+                ("env_steps_per_s", "env steps/s (collect)"),
+                ("grad_steps_per_s", f"grad steps/s (batch {base.batch_size})"),
+                ("config_iteration_ms", "ms per iteration of the config"),
+            ],
+        )
+    )
+    if not args.skip_network:
+        print()
+        print(
+            markdown_table(
+                payload["network"],
+                [
+                    ("conv", "conv"),
+                    ("dtype", "dtype"),
+                    ("forward_ms", "forward ms"),
+                    ("forward_of_peak", "of peak"),
+                    ("grad_ms", "grad ms"),
+                    ("grad_of_peak", "of peak"),
+                ],
+            )
+        )
+    path = write_json(args.out, payload)
+    print(f"\nwrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
