@@ -70,8 +70,9 @@ class _Base:
         k = self.cfg.num_agents
         if truth is None:
             truth = self.draw_maze(k_maze, params)
-        if starts is None:
-            starts = jax.vmap(maze.sample_free_cell, in_axes=(0, None))(jax.random.split(k_start, k), truth)
+        if starts is None:  # agent i's start depends on i, not on k: every k shares the first starts
+            keys = jax.vmap(lambda i: jax.random.fold_in(k_start, i))(jnp.arange(k))
+            starts = jax.vmap(maze.sample_free_cell, in_axes=(0, None))(keys, truth)
         agents = init_agents(truth, starts, self.cfg)
         agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
         swarm_map = jnp.max(agents.map, axis=0)

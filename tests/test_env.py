@@ -310,3 +310,18 @@ def test_local_path_longer_than_four_sizes_is_walked_whole():
     assert tuple(np.asarray(after.agents.pos[0])) == ref.pos[0]
     assert int(after.metrics.steps[0]) == ref.metrics["steps"][0]
     np.testing.assert_array_equal(np.asarray(after.agents.map[0]), ref.maps[0])
+
+
+def test_agent_starts_do_not_depend_on_k():
+    """Agent i starts on the same cell of the same maze for every swarm size (fair comparisons)."""
+    from mars_jax import rollout
+
+    runs = {}
+    for k in (1, 2, 5):
+        env = SwarmEnv(size=31, num_agents=k)
+        runs[k] = rollout.new_mazes(env, jax.random.key(9), 6, env.default_params)
+    for k in (2, 5):
+        np.testing.assert_array_equal(runs[k].truth, runs[1].truth)
+        np.testing.assert_array_equal(runs[k].agents.pos[:, :1], runs[1].agents.pos)
+    np.testing.assert_array_equal(runs[5].agents.pos[:, :2], runs[2].agents.pos)
+    assert len({tuple(p) for p in np.asarray(runs[5].agents.pos[0])}) > 1  # not all on one cell
