@@ -17,7 +17,6 @@ import yaml
 from mars_jax.dqn import DQNConfig
 
 FIELDS = {f.name: f for f in dataclasses.fields(DQNConfig)}
-DEFAULTS = DQNConfig.__dataclass_fields__
 
 
 class ConfigError(ValueError):

@@ -409,8 +409,3 @@ def jitted_init(config: DQNConfig):
 def jitted_run(config: DQNConfig, num_iterations: int):
     """``jax.jit(make_run(config, num_iterations))`` with the state donated, shared likewise."""
     return _jitted_run(_traced_part(config), num_iterations)
-
-
-def greedy_actions(config: DQNConfig, params: Any, obs: jax.Array) -> jax.Array:
-    """int32[B]: argmax of the Q-values of float32[B, 45, 45, 4] observations."""
-    return jnp.argmax(config.network().apply(params, obs), axis=-1).astype(jnp.int32)
