@@ -100,6 +100,11 @@ class _Base:
         plan = jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
         return plan.feasible
 
+    def move_mask(self, state: EnvState) -> jax.Array:
+        """bool[k, A]: feasible cluster actions whose goal is not the agent's own cell (they move it)."""
+        plan = jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
+        return plan.feasible & jnp.any(plan.goal != state.agents.pos[:, None, :], axis=-1)
+
     def coverage(self, state: EnvState) -> jax.Array:
         """float32: fraction of the maze's FREE cells known to the swarm (tracked, O(1))."""
         return state.free_known / jnp.maximum(state.free_total, 1)
@@ -221,7 +226,10 @@ class ExplorationEnv(_Base):
 
     ``step(key, state, action)`` with an int32 cluster action: an infeasible action earns
     ``params.infeasible_reward`` and the agent stays; a feasible one walks to the cluster's goal
-    and earns new_squares - steps. A dead end after the move ends the local episode
+    and earns new_squares - steps, except a move of 0 steps (the goal is the agent's own cell),
+    which earns ``params.idle_reward`` (else standing still, worth 0 forever, beats exploring
+    late in a maze; deploy mode replaces such a move by the loop fallback instead).
+    A dead end after the move ends the local episode
     (``terminated``); the greedy global planner then moves the agent on before the next
     observation. Reaching ``params.coverage`` ends the maze (``terminated``) and a new maze
     follows; ``params.max_rounds`` decisions in one maze truncate it (``truncated``). With
@@ -256,7 +264,8 @@ class ExplorationEnv(_Base):
             state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg
         )
         free_known = state.free_known + new_free
-        reward = moves.reward(feasible, new, steps, params)
+        idle = feasible & (steps == 0)  # the goal is the agent's own cell: it does not move
+        reward = jnp.where(idle, params.idle_reward, moves.reward(feasible, new, steps, params))
         pos = jnp.where(feasible, path[steps], agent.pos)
         explored = self.explored(free_known, state.free_total, params)
         dead_end = planners.local_plan(agent_map, pos, cfg).dead_end & ~explored
@@ -300,6 +309,7 @@ class ExplorationEnv(_Base):
             "truncated": truncated,
             "maze_done": maze_done,
             "feasible": feasible,
+            "idle": idle,
             "new_squares": new,
             "steps": steps,
             "dead_end": dead_end,

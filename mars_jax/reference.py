@@ -406,8 +406,9 @@ class ReferenceSwarm:
 class ReferenceExploration(ReferenceSwarm):
     """The single-agent training MDP (mars_jax.env.ExplorationEnv, train mode), one maze."""
 
-    def __init__(self, truth, start, **kwargs):
+    def __init__(self, truth, start, idle_reward=-10.0, **kwargs):
         super().__init__(truth, [start], **kwargs)
+        self.idle_reward = idle_reward
 
     def step(self, action: int) -> dict:
         plan = ReferencePlan(self.maps[0], self.pos[0], self.window, self.per_side, self.box, self.bound)
@@ -418,6 +419,9 @@ class ReferenceExploration(ReferenceSwarm):
             new, steps = self.walk(0, path), len(path) - 1
             self.pos[0] = path[-1]
         reward = float(new - steps) if feasible else -10.0
+        idle = feasible and steps == 0
+        if idle:
+            reward = float(self.idle_reward)
         explored = self.explored()
         after = ReferencePlan(self.maps[0], self.pos[0], self.window, self.per_side, self.box, self.bound)
         dead_end = after.dead_end and not explored
@@ -436,6 +440,7 @@ class ReferenceExploration(ReferenceSwarm):
         return dict(
             reward=reward,
             feasible=feasible,
+            idle=idle,
             new_squares=new,
             steps=steps,
             dead_end=dead_end,

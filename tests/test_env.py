@@ -112,6 +112,23 @@ def test_dead_end_ends_the_local_episode_and_global_planner_relocates(train_env)
     np.testing.assert_array_equal(np.asarray(after.agents.map[0]), expected)
 
 
+def test_idle_move_costs_idle_reward_and_the_agent_stays(train_env):
+    env, step = train_env
+    truth, known = two_corridors()
+    state, params = start(env, truth, (22, 12))
+    state = with_map(state, known, (22, 12))
+    # Cluster 12 covers columns 8..16: no frontier there, so its goal is the agent's own cell.
+    for idle_reward in (-10.0, 0.0):
+        p = params.replace(idle_reward=idle_reward)
+        _, after, reward, done, info = step(jax.random.key(1), state, 12, p)
+        assert bool(info["feasible"]) and bool(info["idle"]) and int(info["steps"]) == 0
+        assert float(reward) == idle_reward and not bool(done)
+        assert tuple(np.asarray(after.agents.pos[0])) == (22, 12)
+    # A real move is not idle.
+    _, _, reward, _, info = step(jax.random.key(1), state, 11, params)
+    assert not bool(info["idle"]) and float(reward) == -5.0
+
+
 def test_swarm_dead_end_calls_the_global_planner(swarm_env):
     env, step = swarm_env
     truth, known = two_corridors()

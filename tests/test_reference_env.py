@@ -61,7 +61,17 @@ def test_exploration_env_matches_reference_step_by_step():
         _, state, reward, done, info = step(jax.random.key(t), state, jnp.int32(action), params)
         out = ref.step(action)
         assert float(reward) == out["reward"], t
-        for name in ("feasible", "new_squares", "steps", "dead_end", "terminated", "truncated", "maze_done"):
+        names = (
+            "feasible",
+            "idle",
+            "new_squares",
+            "steps",
+            "dead_end",
+            "terminated",
+            "truncated",
+            "maze_done",
+        )
+        for name in names:
             assert np.asarray(info[name]).item() == out[name], (t, name)
         seen_dead_end |= out["dead_end"]
         if out["maze_done"] or (seen_dead_end and t > 200):
