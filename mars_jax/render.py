@@ -8,13 +8,14 @@ has not seen are dimmed. Agent i has colour ``AGENT_COLOURS[i % 8]``; its path i
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from PIL import Image, ImageDraw
 
-from mars_jax import maps
+from mars_jax import maps, rollout
 from mars_jax.env import SwarmEnv
 from mars_jax.types import EnvParams, EnvState
 
@@ -39,6 +40,19 @@ def _mark(img: np.ndarray, cells: np.ndarray, colour: np.ndarray, cell_px: int, 
         img[r0:r1, c0:c1] = (alpha * colour + (1 - alpha) * img[r0:r1, c0:c1]).astype(np.uint8)
 
 
+def _blend(img: np.ndarray, mask: np.ndarray, colour: np.ndarray, cell_px: int, alpha: float):
+    px = np.asarray(mask, bool).repeat(cell_px, 0).repeat(cell_px, 1)
+    img[px] = (alpha * colour + (1 - alpha) * img[px]).astype(np.uint8)
+
+
+def trail_codes(walked: np.ndarray | jax.Array) -> jax.Array:
+    """int8[L, L] from bool[k, L, L] (the agents' ``scanned`` cells, i.e. where they walked):
+    0 where no agent walked, else 1 + the lowest index of an agent that did."""
+    walked = jnp.asarray(walked)
+    first = jnp.argmax(walked, axis=0).astype(jnp.int8)
+    return jnp.where(walked.any(axis=0), first + 1, 0).astype(jnp.int8)
+
+
 def _titled(img: np.ndarray, title: str) -> np.ndarray:
     out = Image.new("RGB", (img.shape[1], img.shape[0] + TITLE_PX), (255, 255, 255))
     out.paste(Image.fromarray(img), (0, TITLE_PX))
@@ -56,7 +70,8 @@ def frame(
     title: str = "",
 ) -> np.ndarray:
     """uint8[H, W, 3]: ground truth (unseen cells dimmed), the swarm map, and (if given) each
-    agent's map, side by side; agents (int[k, 2]) as squares, trails (int[T, k, 2]) behind them."""
+    agent's map, side by side; agents (int[k, 2]) as squares, trails behind them: either cells
+    int[T, k, 2] or a code map int8[L, L] (``trail_codes``)."""
     truth, swarm_map, pos = np.asarray(truth), np.asarray(swarm_map), np.asarray(pos)
     gt = _panel(truth, cell_px).astype(np.float32)
     unseen = (np.asarray(swarm_map) == maps.UNKNOWN).repeat(cell_px, 0).repeat(cell_px, 1)
@@ -67,7 +82,10 @@ def frame(
     out = []
     for name, img in panels:
         img = img.copy()
-        if trails is not None:
+        if trails is not None and np.ndim(trails) == 2:
+            for i in range(pos.shape[0]):
+                _blend(img, np.asarray(trails) == i + 1, AGENT_COLOURS[i % 8], cell_px, 0.35)
+        elif trails is not None:
             for i in range(pos.shape[0]):
                 _mark(img, np.asarray(trails)[:, i], AGENT_COLOURS[i % 8], cell_px, 0.35)
         for i in range(pos.shape[0]):
@@ -84,29 +102,86 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
 
 
 def state_png(state: EnvState, path: str | Path, trails: np.ndarray | None = None, cell_px: int = 4) -> Path:
-    """PNG of one (unbatched) state: ground truth, swarm map, each agent's map."""
+    """PNG of one (unbatched) state: ground truth, swarm map, each agent's map; the trails are
+    where the agents walked (their ``scanned`` cells) unless given."""
+    trails = np.asarray(trail_codes(state.agents.scanned)) if trails is None else trails
     image = frame(state.truth, state.swarm_map, state.agents.pos, trails, state.agents.map, cell_px)
     return save_png(image, path)
 
 
-def record_episode(env: SwarmEnv, state: EnvState, params: EnvParams, policy, max_rounds: int):
-    """Play one maze for at most ``max_rounds`` rounds (jitted ``lax.scan``); returns the final
-    state, per-round swarm maps int8[T, L, L], positions int32[T, k, 2] and a done flag bool[T]."""
+class Recording(NamedTuple):
+    """Frames of a batch of episodes (leading axis N; F frames each)."""
 
-    def body(carry, _):
-        s, done = carry
-        actions = policy(env.observe(s), s)
-        new, _, term, trunc = env.play_round(s, actions, params)
-        s = jax.tree_util.tree_map(lambda a, b: jnp.where(done, b, a), new, s)
-        done = done | term | trunc
-        return (s, done), (s.swarm_map, s.agents.pos, done)
+    final: EnvState  # the states after the last frame
+    swarm_map: np.ndarray  # int8[N, F, L, L]
+    pos: np.ndarray  # int32[N, F, k, 2]
+    trails: np.ndarray  # int8[N, F, L, L] (trail_codes)
+    round: np.ndarray  # int32[N, F] rounds played at each frame
+    done: np.ndarray  # bool[N, F] the episode had ended by that frame
 
-    @jax.jit
-    def run(s):
-        (final, _), (maps_t, pos_t, done_t) = jax.lax.scan(body, (s, jnp.bool_(False)), None, max_rounds)
-        return final, maps_t, pos_t, done_t
 
-    return run(state)
+def record_episodes(
+    env: SwarmEnv, states: EnvState, params: EnvParams, policy, rounds_per_frame: jax.Array, frames: int
+) -> Recording:
+    """Play a batch of mazes (``states`` stacked over N), keeping a frame every
+    ``rounds_per_frame`` (int32[N]) rounds, ``frames`` frames in all (one jitted call; memory
+    N * frames * L^2 bytes, whatever the episode's length)."""
+
+    def one(state, stride):
+        def rounds(carry, _):
+            def cond(c):
+                i, _, done = c
+                return (i < stride) & ~done
+
+            def body(c):
+                i, s, done = c
+                new, _, term, trunc = env.play_round(s, policy(env.observe(s), s), params)
+                return i + 1, new, done | term | trunc
+
+            s, done = carry
+            _, s, done = jax.lax.while_loop(cond, body, (jnp.int32(0), s, done))
+            return (s, done), (s.swarm_map, s.agents.pos, trail_codes(s.agents.scanned), s.round, done)
+
+        (final, _), out = jax.lax.scan(rounds, (state, jnp.bool_(False)), None, frames)
+        return final, out
+
+    final, (swarm, pos, trails, rnd, done) = jax.jit(jax.vmap(one))(
+        states, jnp.asarray(rounds_per_frame, jnp.int32)
+    )
+    return Recording(final, *jax.device_get((swarm, pos, trails, rnd, done)))
+
+
+def write_gif(
+    truth: np.ndarray,
+    swarm_map: np.ndarray,
+    pos: np.ndarray,
+    trails: np.ndarray,
+    rounds: np.ndarray,
+    done: np.ndarray,
+    path: str | Path,
+    cell_px: int = 3,
+    title: str = "",
+) -> Path:
+    """GIF from one episode's frames (one row of a ``Recording``): frames up to the first one
+    at which the episode had ended."""
+    end = int(np.argmax(done)) + 1 if np.any(done) else len(done)
+    images = [
+        Image.fromarray(
+            frame(
+                truth,
+                swarm_map[t],
+                pos[t],
+                trails[t],
+                None,
+                cell_px,
+                f"{title} round {int(rounds[t])}".strip(),
+            )
+        )
+        for t in range(end)
+    ]
+    path = Path(path)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=80, loop=0, format="GIF")
+    return path
 
 
 def episode_gif(
@@ -115,23 +190,16 @@ def episode_gif(
     params: EnvParams,
     policy,
     path: str | Path,
-    max_rounds: int = 2000,
     max_frames: int = 120,
     cell_px: int = 3,
     title: str = "",
-) -> tuple[Path, EnvState, np.ndarray]:
-    """GIF of one episode (ground truth + swarm map, agents and trails), at most ``max_frames``
-    frames; returns (path, final state, positions int[T, k, 2] up to the end)."""
-    final, maps_t, pos_t, done_t = jax.device_get(record_episode(env, state, params, policy, max_rounds))
-    end = int(np.argmax(done_t)) + 1 if done_t.any() else max_rounds
-    truth = np.asarray(state.truth)
-    idx = np.unique(np.linspace(0, end - 1, min(max_frames, end)).astype(int))
-    frames = []
-    for t in idx:
-        label = f"{title} round {t + 1}".strip()
-        frames.append(
-            Image.fromarray(frame(truth, maps_t[t], pos_t[t], pos_t[: t + 1], None, cell_px, label))
-        )
-    path = Path(path)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=80, loop=0, format="GIF")
-    return path, final, pos_t[:end]
+) -> tuple[Path, EnvState]:
+    """GIF of one (unbatched) episode, at most ``max_frames`` frames evenly spaced in rounds (the
+    episode is played once first to learn its length); returns (path, final state)."""
+    batch = jax.tree_util.tree_map(lambda x: x[None], state)
+    rounds = int(jax.jit(lambda s: rollout.rollout(env, s, params, policy)["rounds"])(batch)[0])
+    stride = max(-(-rounds // max_frames), 1)
+    rec = record_episodes(env, batch, params, policy, jnp.full((1,), stride), -(-rounds // stride))
+    one = [np.asarray(x[0]) for x in (rec.swarm_map, rec.pos, rec.trails, rec.round, rec.done)]
+    write_gif(np.asarray(state.truth), *one, path, cell_px, title)
+    return Path(path), jax.tree_util.tree_map(lambda x: x[0], rec.final)

@@ -43,18 +43,30 @@ def test_frame_colours_codes():
 
 def test_episode_gif(tmp_path):
     env, state = _state()
-    path, final, trails = render.episode_gif(
-        env,
-        state,
-        env.default_params,
-        greedy_policy,
-        tmp_path / "e.gif",
-        max_rounds=40,
-        max_frames=10,
-        cell_px=2,
+    params = env.default_params
+    batch = jax.tree_util.tree_map(lambda x: x[None], state)
+    rounds = int(rollout.rollout(env, batch, params)["rounds"][0])
+    path, final = render.episode_gif(
+        env, state, params, greedy_policy, tmp_path / "e.gif", max_frames=10, cell_px=2
     )
     gif = Image.open(path)
     assert gif.format == "GIF" and 1 < gif.n_frames <= 10
     assert gif.size == (2 * 42 + 4, 42 + render.TITLE_PX)
-    assert trails.shape[1:] == (2, 2) and len(trails) <= 40
-    assert int(final.round) == len(trails)  # the episode's rounds, up to its end
+    assert int(final.round) == rounds  # played to the episode's end, not beyond
+
+
+def test_recording_frames_follow_the_episode():
+    env, state = _state()
+    params = env.default_params
+    batch = jax.tree_util.tree_map(lambda x: x[None], state)
+    rounds = int(rollout.rollout(env, batch, params)["rounds"][0])
+    rec = render.record_episodes(env, batch, params, greedy_policy, np.array([2]), rounds)
+    # A frame every 2 rounds until the end, then the final state repeats.
+    expected = np.minimum(2 * np.arange(1, rounds + 1), rounds)
+    np.testing.assert_array_equal(rec.round[0], expected)
+    assert rec.done[0, -1] and not rec.done[0, 0] or rounds <= 2
+    # Trails: exactly the cells the agents walked (scanned from), coded 1 + agent index.
+    walked = np.asarray(rec.final.agents.scanned[0])
+    np.testing.assert_array_equal(rec.trails[0, -1] > 0, walked.any(axis=0))
+    assert set(np.unique(rec.trails[0, -1])) <= {0, 1, 2}
+    np.testing.assert_array_equal(rec.pos[0, -1], np.asarray(rec.final.agents.pos[0]))
