@@ -1,8 +1,9 @@
 """Batched comparisons of policies on identical mazes and starts (used by ``train.py``'s
-end-of-run report, the shipped model's quality check and ``eval.py``)."""
+model selection, the shipped model's quality check and ``eval.py``'s Fig. 4 comparison)."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import flax.linen as nn
@@ -32,6 +33,54 @@ def run_systems(
         run = jax.jit(lambda s, env=env, policy=policy: rollout.rollout(env, s, params, policy))
         out[name] = jax.tree_util.tree_map(np.asarray, run(states))
     return out
+
+
+SYSTEMS = ("greedy-1", "rl-1", "greedy-k", "MARS-k")
+METRICS = ("reward", "steps", "makespan", "decisions", "coverage", "global_calls", "fallbacks", "rounds")
+
+
+def paper_systems(
+    size: int, k: int, network: nn.Module, net_params: Any
+) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
+    """The paper's four systems at one size (Fig. 4): greedy-1, rl-1 (the trained local planner
+    with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with rendez-vous)."""
+    one = SwarmEnv(EnvConfig(size=size, num_agents=1))
+    many = SwarmEnv(EnvConfig(size=size, num_agents=k))
+    rl = policies.q_argmax(network, net_params)
+    return {
+        "greedy-1": (one, policies.greedy_policy),
+        "rl-1": (one, rl),
+        "greedy-k": (many, policies.greedy_policy),
+        "MARS-k": (many, rl),
+    }
+
+
+def timed_rollout(
+    env: SwarmEnv, policy: policies.Policy, key: jax.Array, episodes: int, params: EnvParams
+) -> tuple[dict[str, np.ndarray], float]:
+    """Per-episode metrics of ``episodes`` mazes drawn from ``key`` and the wall-clock seconds
+    of the batched rollout (compilation excluded: compiled ahead, then timed to
+    ``block_until_ready``)."""
+    states = rollout.new_mazes(env, key, episodes, params)
+    compiled = jax.jit(lambda s: rollout.rollout(env, s, params, policy)).lower(states).compile()
+    start = time.perf_counter()
+    out = jax.block_until_ready(compiled(states))
+    return {k: np.asarray(v) for k, v in out.items()}, time.perf_counter() - start
+
+
+def summarise(values: np.ndarray) -> dict[str, float]:
+    """Mean and the half-width of its 95% interval (normal approximation, 1.96 standard errors)."""
+    v = np.asarray(values, np.float64)
+    half = 1.96 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
+    return {"mean": float(v.mean()), "ci95": float(half)}
+
+
+def ratio(results: dict, num: str, den: str, metric: str) -> float | None:
+    """results[num] mean / results[den] mean of ``metric`` (None if either is missing or 0)."""
+    if num not in results or den not in results:
+        return None
+    b = results[den]["metrics"][metric]["mean"]
+    return results[num]["metrics"][metric]["mean"] / b if b else None
 
 
 def single_agent_report(
@@ -76,7 +125,6 @@ def main(argv=None) -> int:
     import argparse
     import json
     import sys
-    import time
 
     from mars_jax import checkpoint
 

@@ -1,0 +1,313 @@
+"""The paper's comparison (Fig. 4a-c): greedy-1, rl-1, greedy-k and MARS-k on the same mazes.
+
+    python eval.py --sizes 50,100,200                     # 32 mazes per size, k = 5, the shipped model
+    python eval.py --sizes 50 --episodes 128 --k-sweep 1,2,3,5,8 --render 2 --out results/l50
+
+Every system plays the same mazes from the same start cells (agent i of every system starts on
+the same cell), batched over episodes in one jitted ``lax.while_loop`` per system. Written to
+``--out``: results.json and results.csv (mean and 95% interval of every metric), claims.md (our
+ratios beside the paper's), fig4a_reward.png, fig4b_time.png, fig4c_agents.png and, with
+``--render N``, a PNG and a GIF of the first N mazes per system and size. results.json is
+rewritten after every system, so an interrupted run (Ctrl-C) keeps every system that finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+# The paper's claims (SPEC, Evaluation): (label, numerator, denominator, metric, claim).
+CLAIMS = [
+    ("MARS-k / greedy-1 reward", "MARS-k", "greedy-1", "reward", 1.25),
+    ("MARS-k / rl-1 reward", "MARS-k", "rl-1", "reward", 1.45),
+    ("MARS-k / greedy-k reward", "MARS-k", "greedy-k", "reward", 0.9),
+    ("MARS-k / greedy-k time (compute)", "MARS-k", "greedy-k", "time_per_maze_s", 0.5),
+    ("MARS-k / greedy-k time (makespan)", "MARS-k", "greedy-k", "makespan", 0.5),
+    ("MARS-k / greedy-1 time (compute)", "MARS-k", "greedy-1", "time_per_maze_s", 0.15),
+    ("MARS-k / greedy-1 time (makespan)", "MARS-k", "greedy-1", "makespan", 0.15),
+    ("rl-1 / greedy-1 reward", "rl-1", "greedy-1", "reward", 1.25 / 1.45),
+]
+AGREE = 0.15  # a ratio within 15% of the paper's is reported as agreeing
+
+
+class UsageError(Exception):
+    """Bad command-line input: one line, exit code 2, nothing written."""
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message: str):
+        raise UsageError(message)
+
+
+def int_list(text: str, flag: str, minimum: int) -> list[int]:
+    """Comma-separated integers, each at least ``minimum``, no repeats."""
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"{flag} must be comma-separated integers, got {text!r}") from None
+    if not values:
+        raise UsageError(f"{flag} is empty")
+    if min(values) < minimum:
+        raise UsageError(f"{flag} values must be at least {minimum}, got {text!r}")
+    if len(set(values)) != len(values):
+        raise UsageError(f"{flag} has a repeated value: {text!r}")
+    return values
+
+
+def build_parser() -> Parser:
+    p = Parser(prog="eval.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", default="50,100,200", help="maze sides, comma-separated (>= 15)")
+    p.add_argument("--episodes", type=int, default=32, help="mazes per size (every system sees the same)")
+    p.add_argument("--agents", type=int, default=5, help="k of greedy-k and MARS-k")
+    p.add_argument("--k-sweep", default="1,2,3,5,8", help="k values of MARS-k for Fig. 4c ('' for none)")
+    p.add_argument("--checkpoint", default="checkpoints/default", help="exported model directory")
+    p.add_argument("--coverage", type=float, default=0.8, help="fraction of FREE cells that ends a maze")
+    p.add_argument("--max-rounds", type=int, default=None, help="round limit per maze (default 40 * size)")
+    p.add_argument("--seed", type=int, default=0, help="mazes and starts (per size: fold_in(seed, size))")
+    p.add_argument("--out", default="results/eval", help="output directory (must be new or empty)")
+    p.add_argument("--overwrite", action="store_true", help="replace what --out holds")
+    p.add_argument(
+        "--render", type=int, default=0, metavar="N", help="PNG + GIF of N mazes per system and size"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per system)")
+    return p
+
+
+def check_args(args: argparse.Namespace) -> dict:
+    """Validated settings; ``UsageError`` names the first bad one."""
+    from mars_jax import maze
+
+    sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
+    sweep = int_list(args.k_sweep, "--k-sweep", 1) if args.k_sweep.strip() else []
+    if args.episodes < 2:
+        raise UsageError(f"--episodes must be at least 2 (for an interval), got {args.episodes}")
+    if args.agents < 1:
+        raise UsageError(f"--agents must be at least 1, got {args.agents}")
+    if not 0.0 < args.coverage <= 1.0:
+        raise UsageError(f"--coverage must be in (0, 1], got {args.coverage}")
+    if args.max_rounds is not None and args.max_rounds < 1:
+        raise UsageError(f"--max-rounds must be at least 1, got {args.max_rounds}")
+    if not 0 <= args.render <= args.episodes:
+        raise UsageError(f"--render must be between 0 and --episodes ({args.episodes}), got {args.render}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file")
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        raise UsageError(f"output directory {out} exists and is not empty; pass --overwrite to replace it")
+    return {"sizes": sizes, "sweep": sweep, "out": out}
+
+
+def load_checkpoint(path: str):
+    from mars_jax import checkpoint
+
+    try:
+        return checkpoint.load_model(path)
+    except checkpoint.CheckpointError as e:
+        raise UsageError(f"--checkpoint: {e}") from None
+
+
+def plan(sizes: list[int], k: int, sweep: list[int]) -> list[tuple[int, str, int]]:
+    """(size, system, agents) in the order they run: the four systems, then the extra k of the
+    sweep (k = 1 is rl-1 and k = --agents is MARS-k: not run twice)."""
+    from mars_jax.evaluation import SYSTEMS
+
+    tasks = [(s, name, k if name.endswith("-k") else 1) for s in sizes for name in SYSTEMS]
+    tasks += [(s, f"MARS-{j}", j) for s in sizes for j in sweep if j not in (1, k)]
+    return tasks
+
+
+def write_results(out: Path, payload: dict) -> None:
+    """results.json (atomically: a temporary file, then a rename) and results.csv."""
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    tmp.replace(out / "results.json")
+    with (out / "results.csv.tmp").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["size", "system", "agents", "metric", "mean", "ci95"])
+        for size, systems in payload["results"].items():
+            for name, res in systems.items():
+                for metric, s in res["metrics"].items():
+                    w.writerow([size, name, res["agents"], metric, f"{s['mean']:.6g}", f"{s['ci95']:.6g}"])
+    (out / "results.csv.tmp").replace(out / "results.csv")
+
+
+def claims_table(payload: dict, k: int) -> str:
+    """Markdown: our ratios beside the paper's claims, per size, and the two qualitative claims."""
+    from mars_jax.evaluation import ratio
+
+    sizes = list(payload["results"])
+    lines = [
+        f"| ratio (k = {k}) | paper | " + " | ".join(f"L={s}" for s in sizes) + " | agrees (within 15%) |",
+        "|---|---|" + "---|" * len(sizes) + "---|",
+    ]
+    for label, num, den, metric, claim in CLAIMS:
+        values = [ratio(payload["results"][s], num, den, metric) for s in sizes]
+        cells = ["-" if v is None else f"{v:.2f}" for v in values]
+        known = [v for v in values if v is not None]
+        agree = sum(abs(v / claim - 1) <= AGREE for v in known)
+        lines.append(
+            f"| {label.replace('-k', f'-{k}')} | {claim:.2f} | "
+            + " | ".join(cells)
+            + f" | {agree} of {len(known)} |"
+        )
+    rl = [ratio(payload["results"][s], "rl-1", "greedy-1", "reward") for s in sizes]
+    rl = [v for v in rl if v is not None]
+    lines.append("")
+    if len(rl) > 1:
+        worse = all(b < a for a, b in zip(rl, rl[1:], strict=False))
+        lines.append(
+            f"- rl-1 gets worse (against greedy-1) as mazes grow: {'holds' if worse else 'does not hold'} "
+            f"({' -> '.join(f'{v:.2f}' for v in rl)})"
+        )
+    for size, by_k in payload.get("k_sweep", {}).items():
+        ks = sorted(int(j) for j in by_k)
+        if len(ks) > 1:
+            rewards = [by_k[str(j)]["metrics"]["reward"]["mean"] for j in ks]
+            more = all(b > a for a, b in zip(rewards, rewards[1:], strict=False))
+            lines.append(
+                f"- L={size}: more agents, more MARS reward: {'holds' if more else 'does not hold'} "
+                f"(k = {', '.join(map(str, ks))}: {', '.join(f'{r:.0f}' for r in rewards)})"
+            )
+    return "\n".join(lines)
+
+
+def render_system(
+    folder: Path, stem: str, env, policy, key, params, args, rounds, max_frames: int = 120
+) -> None:
+    """PNG (final state) and GIF (the whole episode, at most ``max_frames`` frames) of the first
+    ``--render`` mazes of a system: the same mazes as its evaluation."""
+    import jax
+    import numpy as np
+
+    from mars_jax import render, rollout
+
+    n = args.render
+    states = jax.tree_util.tree_map(lambda x: x[:n], rollout.new_mazes(env, key, args.episodes, params))
+    rounds = np.asarray(rounds[:n])
+    frames = int(min(max_frames, max(rounds.max(), 1)))
+    rec = render.record_episodes(env, states, params, policy, np.maximum(-(-rounds // frames), 1), frames)
+    folder.mkdir(exist_ok=True)
+    for e in range(n):
+        one = [np.asarray(x[e]) for x in (rec.swarm_map, rec.pos, rec.trails, rec.round, rec.done)]
+        render.write_gif(np.asarray(states.truth[e]), *one, folder / f"{stem}_{e}.gif", title=stem)
+        render.state_png(jax.tree_util.tree_map(lambda x, e=e: x[e], rec.final), folder / f"{stem}_{e}.png")
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        checked = check_args(args)
+        cfg, net_params, meta = load_checkpoint(args.checkpoint)
+    except UsageError as e:
+        print(f"eval.py: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    return evaluate(args, checked, cfg, net_params, meta)
+
+
+def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dict) -> int:
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from mars_jax import evaluation, plots
+    from mars_jax.types import EnvParams
+
+    out: Path = checked["out"]
+    if out.exists() and args.overwrite:
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    network, k = cfg.network(), args.agents
+    payload = {
+        "args": vars(args),
+        "model": {"path": args.checkpoint, "trained": meta},
+        "device": f"{jax.devices()[0].platform}: {jax.devices()[0].device_kind}",
+        "date": time.strftime("%Y-%m-%d %H:%M %Z"),
+        "results": {},
+        "k_sweep": {},
+        "complete": False,
+    }
+    tasks = plan(checked["sizes"], k, checked["sweep"])
+    bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress)
+    start = time.perf_counter()
+    try:
+        for size, name, agents in bar:
+            bar.set_description(f"L={size} {name}")
+            params = EnvParams(coverage=args.coverage, max_rounds=args.max_rounds or 40 * size)
+            key = jax.random.fold_in(jax.random.key(args.seed), size)
+            sweep_only = name.startswith("MARS-") and name != "MARS-k"
+            system = "MARS-k" if sweep_only else name
+            env, policy = evaluation.paper_systems(size, agents, network, net_params)[system]
+            metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params)
+            summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
+            summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}
+            systems = payload["results"].setdefault(str(size), {})
+            base = systems["greedy-1"]["metrics"] if "greedy-1" in systems else summary  # greedy-1 runs first
+            summary["time_vs_greedy_1"] = {
+                "mean": seconds / args.episodes / base["time_per_maze_s"]["mean"],
+                "ci95": 0.0,
+            }
+            entry = {
+                "agents": agents,
+                "metrics": summary,
+                "terminated": float(np.mean(metrics["terminated"])),
+                "wall_s": seconds,
+            }
+            if not sweep_only:
+                systems[name] = entry
+            if system in ("rl-1", "MARS-k"):  # rl-1 is MARS with one agent
+                payload["k_sweep"].setdefault(str(size), {})[str(agents)] = entry
+            write_results(out, payload)
+            label = f"L={size} {name.replace('-k', f'-{k}')}"
+            line = f"{label}: reward {summary['reward']['mean']:.1f}, {seconds:.1f} s"
+            if args.no_progress:
+                print(line, flush=True)
+            if entry["terminated"] < 1.0:
+                tqdm.write(
+                    f"warning: {label}: {entry['terminated']:.0%} of mazes reached the coverage "
+                    f"in {params.max_rounds} rounds"
+                )
+            if args.render and not sweep_only:
+                render_system(
+                    out / "render",
+                    f"L{size}_{name.replace('-k', f'-{k}')}",
+                    env,
+                    policy,
+                    key,
+                    params,
+                    args,
+                    metrics["rounds"],
+                )
+    except KeyboardInterrupt:
+        bar.close()
+        done = sum(len(v) for v in payload["results"].values())
+        print(
+            f"eval.py: interrupted; {out / 'results.json'} keeps the {done} systems that finished",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    bar.close()
+    payload["wall_s"] = time.perf_counter() - start
+    payload["complete"] = True
+    write_results(out, payload)
+    claims = claims_table(payload, k)
+    (out / "claims.md").write_text(claims + "\n")
+    plots.fig4a_reward(payload, out / "fig4a_reward.png")
+    plots.fig4b_time(payload, out / "fig4b_time.png")
+    if any(len(v) > 1 for v in payload["k_sweep"].values()):
+        plots.fig4c_agents(payload, out / "fig4c_agents.png")
+    print(plots.terminal_table(payload))
+    print()
+    print(claims)
+    print(f"\nwrote {out} in {payload['wall_s']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""The evaluation's figures (the paper's Fig. 4a-c) and its terminal table, from ``eval.py``'s
+results payload (``results[size][system]["metrics"][metric] = {"mean", "ci95"}``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+SYSTEMS = ("greedy-1", "rl-1", "greedy-k", "MARS-k")
+STYLE = {"greedy-1": "o--", "rl-1": "s--", "greedy-k": "^-", "MARS-k": "D-"}
+
+
+def _label(name: str, payload: dict) -> str:
+    return name.replace("-k", f"-{payload['args']['agents']}")
+
+
+def _series(payload: dict, system: str, metric: str):
+    sizes, means, halves = [], [], []
+    for size, systems in payload["results"].items():
+        if system in systems and metric in systems[system]["metrics"]:
+            s = systems[system]["metrics"][metric]
+            sizes.append(int(size))
+            means.append(s["mean"])
+            halves.append(s["ci95"])
+    return sizes, means, halves
+
+
+def fig4a_reward(payload: dict, path: str | Path) -> Path:
+    """Total reward (sum over agents) against maze size, one line per system, 95% bars."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in SYSTEMS:
+        x, y, e = _series(payload, name, "reward")
+        if x:
+            ax.errorbar(x, y, yerr=e, fmt=STYLE[name], capsize=3, label=_label(name, payload))
+    ax.set_xlabel("maze side L (cells)")
+    ax.set_ylabel("total reward (new squares - steps)")
+    ax.set_title("Fig. 4a: reward vs maze size")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def fig4b_time(payload: dict, path: str | Path) -> Path:
+    """Time normalised to greedy-1: exploration time (makespan) and compute time per maze."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, metric, title in (
+        (axes[0], "makespan", "exploration time (makespan) / greedy-1"),
+        (axes[1], "time_per_maze_s", "compute time per maze / greedy-1"),
+    ):
+        for name in SYSTEMS:
+            x, y, _ = _series(payload, name, metric)
+            base_x, base, _ = _series(payload, "greedy-1", metric)
+            ref = dict(zip(base_x, base, strict=True))
+            if x:
+                ax.plot(
+                    x,
+                    [v / ref[s] for s, v in zip(x, y, strict=True)],
+                    STYLE[name],
+                    label=_label(name, payload),
+                )
+        ax.set_xlabel("maze side L (cells)")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("relative to greedy-1")
+    axes[0].legend()
+    fig.suptitle("Fig. 4b: time normalised to greedy-1")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def fig4c_agents(payload: dict, path: str | Path) -> Path:
+    """MARS total reward against the number of agents, one line per size."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for size, by_k in payload["k_sweep"].items():
+        ks = sorted(int(k) for k in by_k)
+        y = [by_k[str(k)]["metrics"]["reward"]["mean"] for k in ks]
+        e = [by_k[str(k)]["metrics"]["reward"]["ci95"] for k in ks]
+        ax.errorbar(ks, y, yerr=e, fmt="D-", capsize=3, label=f"L={size}")
+    ax.set_xlabel("agents k")
+    ax.set_ylabel("MARS total reward")
+    ax.set_title("Fig. 4c: MARS reward vs number of agents")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def terminal_table(payload: dict) -> str:
+    """A Markdown table: mean +- 95% of the main metrics per size and system."""
+    cols = [
+        ("reward", "reward"),
+        ("steps", "steps"),
+        ("makespan", "makespan"),
+        ("decisions", "decisions"),
+        ("coverage", "coverage"),
+        ("global_calls", "global calls"),
+        ("fallbacks", "fallbacks"),
+        ("time_per_maze_s", "s / maze"),
+        ("time_vs_greedy_1", "time / greedy-1"),
+    ]
+    lines = ["| L | system | " + " | ".join(h for _, h in cols) + " |", "|---|---|" + "---|" * len(cols)]
+    for size, systems in payload["results"].items():
+        for name, res in systems.items():
+            cells = []
+            for key, _ in cols:
+                s = res["metrics"].get(key)
+                if s is None:
+                    cells.append("")
+                elif key in ("coverage", "time_vs_greedy_1", "time_per_maze_s"):
+                    cells.append(f"{s['mean']:.3g}")
+                else:
+                    cells.append(f"{s['mean']:.1f} ± {s['ci95']:.1f}")
+            lines.append(f"| {size} | {_label(name, payload)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

@@ -1,0 +1,198 @@
+"""eval.py: the paper's comparison end to end on tiny mazes, identical mazes and starts, hand
+counts, the claims table, interruption and bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from PIL import Image
+
+import eval as eval_cli
+from mars_jax import evaluation, maps, reference, rollout
+from mars_jax.env import SwarmEnv
+from mars_jax.types import EnvParams
+
+ROOT = Path(__file__).resolve().parent.parent
+MODEL = ROOT / "checkpoints" / "default"
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """One real run: size 15, 3 mazes, k = 1 (so greedy-k must equal greedy-1), a sweep to k = 2
+    and one rendered maze per system."""
+    out = tmp_path_factory.mktemp("eval") / "out"
+    argv = ["--sizes", "15", "--episodes", "3", "--agents", "1", "--k-sweep", "1,2", "--render", "1"]
+    rc = eval_cli.main([*argv, "--checkpoint", str(MODEL), "--out", str(out), "--no-progress"])
+    return rc, out
+
+
+def test_run_writes_results_figures_and_renders(small_run):
+    rc, out = small_run
+    assert rc == 0
+    payload = json.loads((out / "results.json").read_text())
+    assert payload["complete"] and list(payload["results"]) == ["15"]
+    systems = payload["results"]["15"]
+    assert list(systems) == ["greedy-1", "rl-1", "greedy-k", "MARS-k"]
+    for res in systems.values():
+        for metric in (*evaluation.METRICS, "time_per_maze_s", "time_vs_greedy_1"):
+            assert np.isfinite(res["metrics"][metric]["mean"]), metric
+    assert systems["greedy-1"]["metrics"]["time_vs_greedy_1"]["mean"] == 1.0
+    assert sorted(payload["k_sweep"]["15"]) == ["1", "2"]
+    for name in ("fig4a_reward.png", "fig4b_time.png", "fig4c_agents.png"):
+        assert Image.open(out / name).format == "PNG"
+    rows = (out / "results.csv").read_text().splitlines()
+    assert rows[0] == "size,system,agents,metric,mean,ci95" and len(rows) == 1 + 4 * 10
+    assert "MARS-1 / greedy-1 reward" in (out / "claims.md").read_text()
+    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1"):
+        gif = Image.open(out / "render" / f"L15_{name}_0.gif")
+        assert gif.format == "GIF" and gif.n_frames >= 1 and gif.size[1] == 15 * 3 + 14
+        assert Image.open(out / "render" / f"L15_{name}_0.png").format == "PNG"
+
+
+def test_k1_systems_equal_the_single_agent_ones(small_run):
+    _, out = small_run
+    systems = json.loads((out / "results.json").read_text())["results"]["15"]
+    for one, many in (("greedy-1", "greedy-k"), ("rl-1", "MARS-k")):
+        for metric in evaluation.METRICS:
+            assert systems[one]["metrics"][metric] == systems[many]["metrics"][metric], (one, metric)
+
+
+def test_every_system_sees_the_same_mazes_and_starts():
+    params = EnvParams()
+    key = jax.random.key(7)
+    batches = {k: rollout.new_mazes(SwarmEnv(size=15, num_agents=k), key, 4, params) for k in (1, 2, 5)}
+    for k, states in batches.items():
+        np.testing.assert_array_equal(np.asarray(states.truth), np.asarray(batches[1].truth))
+        # Agent i starts where agent i of every other system does.
+        shared = min(k, 2)
+        np.testing.assert_array_equal(
+            np.asarray(states.agents.pos[:, :shared]), np.asarray(batches[2].agents.pos[:, :shared])
+        )
+    assert len({tuple(p) for p in np.asarray(batches[5].agents.pos[0])}) > 1  # agents do not all share a cell
+
+
+def test_corridor_metrics_equal_the_hand_count():
+    # A 15x15 grid of WALL with one corridor, row 7, columns 1..13; the agent starts at (7, 1).
+    truth = np.full((15, 15), maps.WALL, np.int8)
+    truth[7, 1:14] = maps.FREE
+    env = SwarmEnv(size=15, num_agents=1)
+    params = EnvParams(coverage=1.0)
+    state = env.new_maze(jax.random.key(0), params, jnp.asarray(truth), jnp.asarray([[7, 1]], jnp.int32))
+    start = reference.lidar_scan(truth, (7, 1))
+    # From (7, 1) the LiDAR sees columns 1..11 of the corridor (range 10) and 9 walls; the nearest
+    # frontier cell is (7, 5), 4 steps away; from (7, 3) on the whole corridor is seen, so one
+    # decision ends the maze.
+    assert (start == maps.FREE).sum() == 11 and (start == maps.WALL).sum() == 9
+    known = np.maximum.reduce([reference.lidar_scan(truth, (7, c)) for c in range(1, 6)])
+    batch = jax.tree_util.tree_map(lambda x: x[None], state)
+    m = {k: np.asarray(v)[0] for k, v in jax.jit(lambda s: rollout.rollout(env, s, params))(batch).items()}
+    assert m["decisions"] == 1 and m["steps"] == 4 and m["makespan"] == 4 and m["rounds"] == 1
+    assert m["global_calls"] == 0 and m["fallbacks"] == 0 and m["coverage"] == 1.0 and m["terminated"]
+    assert m["known_cells"] == (known != maps.UNKNOWN).sum()
+    assert m["reward"] == (known != maps.UNKNOWN).sum() - (start != maps.UNKNOWN).sum() - 4
+
+
+def test_summary_and_claims_by_hand():
+    s = evaluation.summarise(np.array([1.0, 2.0, 3.0, 4.0]))
+    assert s["mean"] == 2.5 and s["ci95"] == pytest.approx(1.96 * np.std([1, 2, 3, 4], ddof=1) / 2)
+
+    def entry(reward, makespan, seconds):
+        values = {"reward": reward, "makespan": makespan, "time_per_maze_s": seconds}
+        return {"agents": 1, "metrics": {k: {"mean": v, "ci95": 0.0} for k, v in values.items()}}
+
+    results = {
+        "50": {"greedy-1": entry(100, 400, 2.0), "rl-1": entry(80, 410, 3.0),
+               "greedy-k": entry(140, 100, 4.0), "MARS-k": entry(125, 90, 1.0)},
+        "100": {"greedy-1": entry(200, 900, 4.0), "rl-1": entry(150, 950, 5.0),
+                "greedy-k": entry(250, 200, 8.0), "MARS-k": entry(250, 180, 4.0)},
+    }  # fmt: skip
+    sweep = {"50": {"1": entry(80, 0, 0), "5": entry(125, 0, 0)}}
+    table = eval_cli.claims_table({"results": results, "k_sweep": sweep}, 5)
+    lines = {ln.split(" | ")[0].lstrip("| "): ln for ln in table.splitlines() if ln.startswith("|")}
+    assert lines["MARS-5 / greedy-1 reward"] == "| MARS-5 / greedy-1 reward | 1.25 | 1.25 | 1.25 | 2 of 2 |"
+    assert lines["MARS-5 / greedy-5 time (compute)"].endswith("| 0.50 | 0.25 | 0.50 | 1 of 2 |")
+    assert "rl-1 gets worse (against greedy-1) as mazes grow: holds (0.80 -> 0.75)" in table
+    assert "L=50: more agents, more MARS reward: holds" in table
+
+
+def test_interrupt_keeps_the_finished_systems(tmp_path, monkeypatch, capsys):
+    calls = []
+
+    def fake(env, policy, key, episodes, params):
+        calls.append(env.cfg.num_agents)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        n = episodes
+        metrics = {m: np.arange(n, dtype=np.float32) + len(calls) for m in evaluation.METRICS}
+        return {**metrics, "terminated": np.ones(n, bool)}, 0.5
+
+    monkeypatch.setattr(evaluation, "timed_rollout", fake)
+    out = tmp_path / "out"
+    rc = eval_cli.main(["--sizes", "15", "--episodes", "2", "--out", str(out), "--no-progress"])
+    assert rc == eval_cli.EXIT_INTERRUPTED and "interrupted" in capsys.readouterr().err
+    payload = json.loads((out / "results.json").read_text())
+    assert not payload["complete"] and list(payload["results"]["15"]) == ["greedy-1", "rl-1"]
+    assert payload["results"]["15"]["rl-1"]["metrics"]["reward"]["mean"] == 2.5
+
+
+def _corrupt_model(tmp_path: Path) -> Path:
+    bad = tmp_path / "bad_model"
+    (bad / "params").mkdir(parents=True)
+    (bad / "model.json").write_text("{not json")
+    return bad
+
+
+CASES = {
+    "size below 15": (["--sizes", "3"], "--sizes values must be at least 15"),
+    "sizes not numbers": (["--sizes", "abc"], "--sizes must be comma-separated integers"),
+    "repeated size": (["--sizes", "50,50"], "repeated"),
+    "no agents": (["--agents", "0"], "--agents must be at least 1"),
+    "one episode": (["--episodes", "1"], "--episodes must be at least 2"),
+    "bad sweep": (["--k-sweep", "0,2"], "--k-sweep values must be at least 1"),
+    "bad coverage": (["--coverage", "1.5"], "--coverage must be in (0, 1]"),
+    "too many renders": (["--episodes", "4", "--render", "5"], "--render must be between 0 and --episodes"),
+    "unknown flag": (["--agentz", "3"], "unrecognized arguments: --agentz"),
+    "not an int": (["--episodes", "many"], "invalid int value"),
+    "missing checkpoint": (["--checkpoint", "{tmp}/nowhere"], "model directory not found"),
+    "corrupt checkpoint": (["--checkpoint", "{bad}"], "is corrupt"),
+    "output exists": (["--out", "{existing}"], "exists and is not empty; pass --overwrite"),
+    "output is a file": (["--out", "{file}"], "is a file"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_bad_input_one_line_exit_2(case, tmp_path, capsys):
+    argv, message = CASES[case]
+    existing = tmp_path / "existing"
+    existing.mkdir()
+    (existing / "results.json").write_text("earlier results")
+    (tmp_path / "file").write_text("a file")
+    subs = {"tmp": tmp_path, "bad": _corrupt_model(tmp_path), "existing": existing, "file": tmp_path / "file"}
+    argv = [a.format(**subs) for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", str(tmp_path / "new")]
+    assert eval_cli.main(argv) == eval_cli.EXIT_USAGE
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("eval.py: error: ") and message in err and "\n" not in err, err
+    assert not (tmp_path / "new").exists()
+    assert (existing / "results.json").read_text() == "earlier results"
+    assert sorted(p.name for p in existing.iterdir()) == ["results.json"]
+
+
+def test_bad_input_from_the_shell_has_no_traceback(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "eval.py", "--sizes", "3", "--out", str(tmp_path / "o")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
+    assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
