@@ -94,8 +94,8 @@ class MetricsLog:
 
     COLUMNS = [
         "iteration", "env_steps", "grad_steps", "wall_s", "env_steps_per_s", "epsilon", "reward",
-        "infeasible", "dead_end", "loss", "q", "mazes", "maze_return", "maze_coverage", "maze_decisions",
-        "val_ratio", "val_infeasible",
+        "infeasible", "idle", "dead_end", "loss", "q", "mazes", "maze_return", "maze_coverage",
+        "maze_decisions", "val_ratio", "val_infeasible",
     ]  # fmt: skip
 
     def __init__(self, run_dir: Path, resume_from: int | None):
@@ -163,6 +163,7 @@ def summarise_chunk(m: dict, rs, wall: float, dt: float, cfg) -> dict:
         "epsilon": float(m["epsilon"][-1]),
         "reward": float(m["reward"].mean()),
         "infeasible": float(m["infeasible"].mean()),
+        "idle": float(m["idle"].mean()),
         "dead_end": float(m["dead_end"].mean()),
         "loss": float(loss.mean()) if loss.size else float("nan"),
         "q": float(q.mean()) if q.size else float("nan"),
@@ -189,7 +190,7 @@ def plot_learning_curve(run_dir: Path) -> Path | None:
     fig, axes = plt.subplots(2, 3, figsize=(14, 6.5), sharex=True)
     panels = [
         ("maze_return", "return per maze (Eq. 1, with global moves)"),
-        ("infeasible", "infeasible-action rate"),
+        ("infeasible", "infeasible (solid) and idle (dotted) action rate"),
         ("val_ratio", "validation: rl-1 / greedy-1 reward"),
         ("loss", "Huber loss"),
         ("maze_coverage", "coverage when a maze ends"),
@@ -199,6 +200,8 @@ def plot_learning_curve(run_dir: Path) -> Path | None:
         y = get(key)
         keep = ~np.isnan(y)
         ax.plot(x[keep], y[keep], "o-" if key == "val_ratio" else "-", lw=1.2, ms=3)
+        if key == "infeasible":
+            ax.plot(x, get("idle"), color="tab:blue", lw=1.0, ls=":")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
     ax2 = axes[0, 1].twinx()
@@ -331,6 +334,7 @@ def train(args) -> int:
                 loss=f"{row['loss']:.3g}",
                 eps=f"{row['epsilon']:.2f}",
                 inf=f"{row['infeasible']:.2f}",
+                idle=f"{row['idle']:.2f}",
                 sps=f"{row['env_steps_per_s']:,.0f}",
             )
             bar.set_postfix(postfix, refresh=False)

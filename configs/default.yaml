@@ -8,6 +8,7 @@ coverage: 0.8            # a maze ends when 80% of its FREE cells are known (the
 max_rounds: 500          # decisions per maze before it is truncated (bootstrap)
 stagger: true            # first mazes truncated at random points, so envs do not restart together
 maze_bank: 1024          # training mazes, generated once from the seed (cheap auto-resets)
+idle_reward: 0.0         # a move of 0 steps earns 0 (SPEC's Eq. 1); -10 did worse (README, attempts 6-8)
 
 # batching
 num_envs: 512

@@ -44,6 +44,8 @@ class DQNConfig:
     updates. A random (epsilon) action is drawn among the feasible clusters with probability
     ``explore_feasible`` and among all clusters otherwise (0 is the paper's plain epsilon-greedy).
     ``reward_scale`` multiplies rewards in the loss only (logged returns are unscaled).
+    ``idle_reward`` is the training reward of a move of 0 steps (the goal is the agent's own
+    cell; ``EnvParams.idle_reward``; 0 is the SPEC's literal Eq. 1).
     ``stagger`` starts each env's round counter at a random point below ``max_rounds``, so the
     first mazes end at different times instead of all together. Every ``eval_every`` iterations
     (0: never) ``train.py`` plays rl-1 (with the fallbacks) on ``eval_episodes`` validation mazes
@@ -58,6 +60,7 @@ class DQNConfig:
     coverage: float = 0.8
     max_rounds: int = 500
     maze_bank: int = 1024
+    idle_reward: float = 0.0
     # run length and batching
     num_envs: int = 512
     total_steps: int = 1_000_000
@@ -146,6 +149,7 @@ def check_config(c: DQNConfig) -> None:
         "epsilon_start": (0.0, 1.0),
         "epsilon_end": (0.0, 1.0),
         "explore_feasible": (0.0, 1.0),
+        "idle_reward": (-1000.0, 0.0),
     }
     for name, (lo, hi) in ranges.items():
         v = getattr(c, name)
@@ -227,7 +231,10 @@ def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
     def init(key: jax.Array) -> RunnerState:
         k_bank, k_net, k_reset, k_stagger, k_run = jax.random.split(key, 5)
         env_params = env.default_params.replace(
-            coverage=config.coverage, max_rounds=config.max_rounds, loop_fraction=config.loop_fraction
+            coverage=config.coverage,
+            max_rounds=config.max_rounds,
+            loop_fraction=config.loop_fraction,
+            idle_reward=config.idle_reward,
         )
         env_params = env.params_with_maze_bank(k_bank, config.maze_bank, env_params)
         params = net.init(k_net, jnp.zeros((1, w, w, 4), jnp.float32))
@@ -293,6 +300,7 @@ def make_iteration(config: DQNConfig) -> Callable[[RunnerState], tuple[RunnerSta
         stats = {
             "reward": reward.mean(),
             "infeasible": 1.0 - info["feasible"].astype(jnp.float32).mean(),
+            "idle": info["idle"].astype(jnp.float32).mean(),
             "dead_end": info["dead_end"].astype(jnp.float32).mean(),
             "mazes": done.sum(),
             "maze_return": (done * info["metrics"].reward[:, 0]).sum(),

@@ -226,9 +226,8 @@ class ExplorationEnv(_Base):
 
     ``step(key, state, action)`` with an int32 cluster action: an infeasible action earns
     ``params.infeasible_reward`` and the agent stays; a feasible one walks to the cluster's goal
-    and earns new_squares - steps, except a move of 0 steps (the goal is the agent's own cell),
-    which earns ``params.idle_reward`` (else standing still, worth 0 forever, beats exploring
-    late in a maze; deploy mode replaces such a move by the loop fallback instead).
+    and earns new_squares - steps; a move of 0 steps (the goal is the agent's own cell: an
+    "idle" move, ``info["idle"]``) earns ``params.idle_reward`` (default 0, Eq. 1 as written).
     A dead end after the move ends the local episode
     (``terminated``); the greedy global planner then moves the agent on before the next
     observation. Reaching ``params.coverage`` ends the maze (``terminated``) and a new maze

@@ -406,7 +406,7 @@ class ReferenceSwarm:
 class ReferenceExploration(ReferenceSwarm):
     """The single-agent training MDP (mars_jax.env.ExplorationEnv, train mode), one maze."""
 
-    def __init__(self, truth, start, idle_reward=-10.0, **kwargs):
+    def __init__(self, truth, start, idle_reward=0.0, **kwargs):
         super().__init__(truth, [start], **kwargs)
         self.idle_reward = idle_reward
 

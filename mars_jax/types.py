@@ -86,15 +86,15 @@ class EnvParams:
     comm_range: Euclidean distance (cells) within which agents merge maps; max_rounds: rounds
     (swarm) or decisions (single agent) before the maze is truncated; infeasible_reward: the
     reward of an infeasible action (-10); idle_reward: in the training MDP, the reward of a
-    feasible action whose goal is the agent's own cell (a move of 0 steps; see the README,
-    "The idle move"); loop_fraction: maze loops.
+    feasible action whose goal is the agent's own cell (a move of 0 steps: 0 by Eq. 1; the
+    README's training notes say what -10 did); loop_fraction: maze loops.
     """
 
     coverage: float = 0.8
     comm_range: float = 10.0
     max_rounds: int = 2000
     infeasible_reward: float = -10.0
-    idle_reward: float = -10.0
+    idle_reward: float = 0.0
     loop_fraction: float = 0.0
     maze_bank: chex.Array | None = None  # int8[M, L, L]: resets draw from these (else generate)
 

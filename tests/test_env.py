@@ -124,6 +124,11 @@ def test_idle_move_costs_idle_reward_and_the_agent_stays(train_env):
         assert bool(info["feasible"]) and bool(info["idle"]) and int(info["steps"]) == 0
         assert float(reward) == idle_reward and not bool(done)
         assert tuple(np.asarray(after.agents.pos[0])) == (22, 12)
+    # The action mask keeps the idle cluster (it is feasible); the move mask drops it.
+    assert bool(env.action_mask(state)[0, 12]) and not bool(env.move_mask(state)[0, 12])
+    np.testing.assert_array_equal(
+        np.asarray(env.move_mask(state))[0, :12], np.asarray(env.action_mask(state))[0, :12]
+    )
     # A real move is not idle.
     _, _, reward, _, info = step(jax.random.key(1), state, 11, params)
     assert not bool(info["idle"]) and float(reward) == -5.0
