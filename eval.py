@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
+import platform
 import shutil
 import sys
 import time
@@ -224,10 +226,13 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     network, k = cfg.network(), args.agents
+    dev = jax.devices()[0]
     payload = {
         "args": vars(args),
         "model": {"path": args.checkpoint, "trained": meta},
-        "device": f"{jax.devices()[0].platform}: {jax.devices()[0].device_kind}",
+        "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "jax": jax.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M %Z"),
         "results": {},
         "k_sweep": {},

@@ -67,7 +67,7 @@ def test_k1_systems_equal_the_single_agent_ones(small_run):
 def test_every_system_sees_the_same_mazes_and_starts():
     params = EnvParams()
     key = jax.random.key(7)
-    batches = {k: rollout.new_mazes(SwarmEnv(size=15, num_agents=k), key, 4, params) for k in (1, 2, 5)}
+    batches = {k: rollout.new_mazes(SwarmEnv(size=15, num_agents=k), key, 4, params) for k in (1, 2, 4)}
     for k, states in batches.items():
         np.testing.assert_array_equal(np.asarray(states.truth), np.asarray(batches[1].truth))
         # Agent i starts where agent i of every other system does.
@@ -75,7 +75,7 @@ def test_every_system_sees_the_same_mazes_and_starts():
         np.testing.assert_array_equal(
             np.asarray(states.agents.pos[:, :shared]), np.asarray(batches[2].agents.pos[:, :shared])
         )
-    assert len({tuple(p) for p in np.asarray(batches[5].agents.pos[0])}) > 1  # agents do not all share a cell
+    assert len({tuple(p) for p in np.asarray(batches[4].agents.pos[0])}) > 1  # agents do not all share a cell
 
 
 def test_corridor_metrics_equal_the_hand_count():
