@@ -23,6 +23,7 @@ from pathlib import Path
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+EXIT_DIVERGED = 3  # NaN or inf in the loss or the parameters
 
 
 class UsageError(Exception):
@@ -174,6 +175,19 @@ def summarise_chunk(m: dict, rs, wall: float, dt: float, cfg) -> dict:
     }
 
 
+def check_finite(metrics: dict, first_iteration: int) -> None:
+    """``FloatingPointError`` naming the first iteration of a chunk whose loss (where it learned)
+    or parameters are NaN or infinite."""
+    import numpy as np
+
+    bad_loss = (metrics["learned"] > 0) & ~np.isfinite(metrics["loss"])
+    bad_params = metrics["params_finite"] < 1
+    for name, bad in (("the loss", bad_loss), ("the parameters", bad_params)):
+        if bad.any():
+            it = first_iteration + 1 + int(np.argmax(bad))
+            raise FloatingPointError(f"{name} became NaN or infinite at iteration {it}; training stopped")
+
+
 def plot_learning_curve(run_dir: Path) -> Path | None:
     """learning_curve.png from metrics.jsonl: maze return, infeasible rate, loss, epsilon."""
     import matplotlib
@@ -224,7 +238,6 @@ def train(args) -> int:
         raise UsageError(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
 
     import jax
-    import numpy as np
     from tqdm import tqdm
 
     from mars_jax import checkpoint, dqn, evaluation
@@ -318,9 +331,8 @@ def train(args) -> int:
             state, metrics = dqn.jitted_run(cfg, n)(state)  # the last chunk may be shorter
             metrics = jax.device_get(metrics)
             dt = time.perf_counter() - t0
+            check_finite(metrics, int(state.iteration) - n)  # before anything is saved
             row = summarise_chunk(metrics, state, wall_before + time.perf_counter() - t_start, dt, cfg)
-            if not (np.isfinite(row["loss"]) or np.isnan(row["loss"])):
-                raise FloatingPointError(f"loss is {row['loss']} at iteration {row['iteration']}")
             it = int(state.iteration)
             if validate is not None and (it // cfg.eval_every > (it - n) // cfg.eval_every or it >= total):
                 select(row)
@@ -403,7 +415,7 @@ def main(argv=None) -> int:
         raise
     except FloatingPointError as e:
         print(f"train.py: error: {e}; the last good checkpoint is kept", file=sys.stderr)
-        return 1
+        return EXIT_DIVERGED
 
 
 if __name__ == "__main__":

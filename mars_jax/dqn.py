@@ -350,10 +350,10 @@ def make_iteration(config: DQNConfig) -> Callable[[RunnerState], tuple[RunnerSta
 
     def learn(rs: RunnerState):
         rs, out = jax.lax.scan(grad_step, rs, None, config.grad_steps_per_iter)
-        return rs, jax.tree_util.tree_map(jnp.mean, out)
+        return rs, {**jax.tree_util.tree_map(jnp.mean, out), "learned": jnp.float32(1.0)}
 
     def skip(rs: RunnerState):
-        return rs, {"loss": jnp.float32(jnp.nan), "q": jnp.float32(jnp.nan)}
+        return rs, {"loss": jnp.float32(jnp.nan), "q": jnp.float32(jnp.nan), "learned": jnp.float32(0.0)}
 
     def iteration(rs: RunnerState):
         rs, stats = jax.lax.scan(env_step, rs, None, config.env_steps_per_iter)
@@ -363,7 +363,8 @@ def make_iteration(config: DQNConfig) -> Callable[[RunnerState], tuple[RunnerSta
         else:
             rs, learned = skip(rs)
         rs = rs.replace(iteration=rs.iteration + 1)
-        return rs, {**stats, **learned}
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(rs.params)]))
+        return rs, {**stats, **learned, "params_finite": finite.astype(jnp.float32)}
 
     return iteration
 
