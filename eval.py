@@ -79,6 +79,7 @@ def build_parser() -> Parser:
         "--render", type=int, default=0, metavar="N", help="PNG + GIF of N mazes per system and size"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per system)")
+    p.add_argument("--devices", type=int, help="devices to spread the episodes over (default: all JAX sees)")
     return p
 
 
@@ -103,7 +104,17 @@ def check_args(args: argparse.Namespace) -> dict:
         raise UsageError(f"--out {out} is a file")
     if out.exists() and any(out.iterdir()) and not args.overwrite:
         raise UsageError(f"output directory {out} exists and is not empty; pass --overwrite to replace it")
-    return {"sizes": sizes, "sweep": sweep, "out": out}
+    import jax
+
+    available = len(jax.devices())
+    devices = available if args.devices is None else args.devices
+    if not 1 <= devices <= available:
+        raise UsageError(f"--devices must be between 1 and {available} (the devices JAX sees), got {devices}")
+    if args.episodes % devices:
+        raise UsageError(
+            f"--episodes ({args.episodes}) must be divisible by the number of devices ({devices})"
+        )
+    return {"sizes": sizes, "sweep": sweep, "out": out, "devices": devices}
 
 
 def load_checkpoint(path: str):
@@ -218,7 +229,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
     import numpy as np
     from tqdm import tqdm
 
-    from mars_jax import evaluation, plots
+    from mars_jax import evaluation, plots, sharding
     from mars_jax.types import EnvParams
 
     out: Path = checked["out"]
@@ -226,6 +237,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     network, k = cfg.network(), args.agents
+    mesh = sharding.make_mesh(checked["devices"]) if checked["devices"] > 1 else None
     dev = jax.devices()[0]
     payload = {
         "args": vars(args),
@@ -249,7 +261,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
             sweep_only = name.startswith("MARS-") and name != "MARS-k"
             system = "MARS-k" if sweep_only else name
             env, policy = evaluation.paper_systems(size, agents, network, net_params)[system]
-            metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params)
+            metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, mesh)
             summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
             summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}
             systems = payload["results"].setdefault(str(size), {})

@@ -47,6 +47,10 @@ def build_parser() -> Parser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
     p.add_argument("--eval-episodes", type=int, default=32, help="mazes for the final report (0: none)")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
+    p.add_argument("--devices", type=int, help="devices to spread the envs over (default: all JAX sees)")
+    p.add_argument(
+        "--distributed", action="store_true", help="multi-host: jax.distributed.initialize() first"
+    )
     p.add_argument("overrides", nargs="*", metavar="key=value", help="override any config key")
     return p
 
@@ -240,8 +244,18 @@ def train(args) -> int:
     import jax
     from tqdm import tqdm
 
-    from mars_jax import checkpoint, dqn, evaluation
+    from mars_jax import checkpoint, dqn, evaluation, sharding
     from mars_jax import config as config_lib
+
+    if args.distributed:
+        jax.distributed.initialize()  # the cluster's coordinator, process count and id (SLURM, env vars)
+    try:
+        mesh = sharding.make_mesh(args.devices)
+        for name in ("num_envs", "batch_size"):
+            sharding.check_divisible(name, getattr(cfg, name), mesh)
+    except ValueError as e:
+        raise UsageError(f"--devices: {e}") from None
+    mesh = mesh if mesh.devices.size > 1 else None  # one device: the plain (unsharded) program
 
     if args.overwrite and run_dir.exists() and not args.resume:
         import shutil
@@ -251,7 +265,7 @@ def train(args) -> int:
     config_lib.dump(cfg, run_dir / "config.yaml")
     mngr = checkpoint.manager(run_dir / "checkpoints")
 
-    state = dqn.jitted_init(cfg)(jax.random.key(cfg.seed))
+    state = dqn.jitted_init(cfg, mesh)(jax.random.key(cfg.seed))
     wall_before = 0.0
     resume_from = None
     if args.resume and mngr.latest_step() is not None:
@@ -328,7 +342,7 @@ def train(args) -> int:
         while int(state.iteration) < total and not interrupted:
             n = min(chunk, total - int(state.iteration))
             t0 = time.perf_counter()
-            state, metrics = dqn.jitted_run(cfg, n)(state)  # the last chunk may be shorter
+            state, metrics = dqn.jitted_run(cfg, n, mesh)(state)  # the last chunk may be shorter
             metrics = jax.device_get(metrics)
             dt = time.perf_counter() - t0
             check_finite(metrics, int(state.iteration) - n)  # before anything is saved

@@ -27,8 +27,9 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.sharding import Mesh
 
-from mars_jax import networks, replay
+from mars_jax import networks, replay, sharding
 from mars_jax.env import ExplorationEnv
 from mars_jax.maze import MIN_SIZE
 from mars_jax.types import EnvConfig, EnvParams, EnvState
@@ -263,8 +264,18 @@ def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
     return init
 
 
-def make_iteration(config: DQNConfig) -> Callable[[RunnerState], tuple[RunnerState, dict]]:
-    """One training iteration ``(state) -> (state, metrics)``; metrics are float32 scalars."""
+def make_iteration(
+    config: DQNConfig, mesh: Mesh | None = None
+) -> Callable[[RunnerState], tuple[RunnerState, dict]]:
+    """One training iteration ``(state) -> (state, metrics)``; metrics are float32 scalars.
+
+    With a ``mesh`` (``mars_jax.sharding``) the env batch and each sampled training batch are
+    split over its devices (so the batch gradient is averaged across them)."""
+    split = (
+        (lambda x: x)
+        if mesh is None
+        else (lambda x: jax.lax.with_sharding_constraint(x, sharding.batched(mesh)))
+    )
     env = make_env(config)
     net = config.network()
     tx = optimizer(config)
@@ -310,8 +321,8 @@ def make_iteration(config: DQNConfig) -> Callable[[RunnerState], tuple[RunnerSta
         }
         rs = rs.replace(
             buffer=replay.add(rs.buffer, transition),
-            env_state=env_state,
-            obs=networks.decode(obs),
+            env_state=split(env_state),
+            obs=split(networks.decode(obs)),
             key=key,
             env_steps=rs.env_steps + n,
         )
@@ -335,7 +346,7 @@ def make_iteration(config: DQNConfig) -> Callable[[RunnerState], tuple[RunnerSta
 
     def grad_step(rs: RunnerState, _):
         key, k_sample = jax.random.split(rs.key)
-        batch = replay.sample(rs.buffer, k_sample, config.batch_size)
+        batch = split(replay.sample(rs.buffer, k_sample, config.batch_size))
         (loss, q_mean), grads = jax.value_and_grad(loss_fn, has_aux=True)(rs.params, rs.target_params, batch)
         updates, opt_state = tx.update(grads, rs.opt_state, rs.params)
         params = optax.apply_updates(rs.params, updates)
@@ -369,10 +380,12 @@ def make_iteration(config: DQNConfig) -> Callable[[RunnerState], tuple[RunnerSta
     return iteration
 
 
-def make_run(config: DQNConfig, num_iterations: int) -> Callable[[RunnerState], tuple[RunnerState, dict]]:
+def make_run(
+    config: DQNConfig, num_iterations: int, mesh: Mesh | None = None
+) -> Callable[[RunnerState], tuple[RunnerState, dict]]:
     """``run(state) -> (state, metrics)``: ``num_iterations`` iterations in one ``lax.scan``;
     metrics are float32[num_iterations] per key."""
-    iteration = make_iteration(config)
+    iteration = make_iteration(config, mesh)
 
     def run(rs: RunnerState):
         return jax.lax.scan(lambda s, _: iteration(s), rs, None, num_iterations)
@@ -399,22 +412,35 @@ def _traced_part(config: DQNConfig) -> DQNConfig:
     return dataclasses.replace(config, **{k: DQNConfig.__dataclass_fields__[k].default for k in HOST_KEYS})
 
 
-@functools.lru_cache(maxsize=16)
-def _jitted_init(config: DQNConfig):
-    return jax.jit(make_init(config))
+def state_shardings(config: DQNConfig, mesh: Mesh) -> RunnerState:
+    """Where each part of a run's state lives on ``mesh`` (``sharding.runner_shardings``)."""
+    abstract = jax.eval_shape(make_init(config), jax.random.key(0))
+    return sharding.runner_shardings(abstract, mesh)
 
 
 @functools.lru_cache(maxsize=16)
-def _jitted_run(config: DQNConfig, num_iterations: int):
-    return jax.jit(make_run(config, num_iterations), donate_argnums=0)
+def _jitted_init(config: DQNConfig, mesh: Mesh | None):
+    if mesh is None:
+        return jax.jit(make_init(config))
+    return jax.jit(make_init(config), out_shardings=state_shardings(config, mesh))
 
 
-def jitted_init(config: DQNConfig):
+@functools.lru_cache(maxsize=16)
+def _jitted_run(config: DQNConfig, num_iterations: int, mesh: Mesh | None):
+    run = make_run(config, num_iterations, mesh)
+    if mesh is None:
+        return jax.jit(run, donate_argnums=0)
+    out = (state_shardings(config, mesh), sharding.replicated(mesh))
+    return jax.jit(run, donate_argnums=0, out_shardings=out)
+
+
+def jitted_init(config: DQNConfig, mesh: Mesh | None = None):
     """``jax.jit(make_init(config))``, shared by every config that differs only in host-loop keys
-    (``HOST_KEYS``): runs in one process share the compilation."""
-    return _jitted_init(_traced_part(config))
+    (``HOST_KEYS``): runs in one process share the compilation. With a ``mesh`` the state is
+    created sharded (``state_shardings``)."""
+    return _jitted_init(_traced_part(config), mesh)
 
 
-def jitted_run(config: DQNConfig, num_iterations: int):
-    """``jax.jit(make_run(config, num_iterations))`` with the state donated, shared likewise."""
-    return _jitted_run(_traced_part(config), num_iterations)
+def jitted_run(config: DQNConfig, num_iterations: int, mesh: Mesh | None = None):
+    """``jax.jit(make_run(config, num_iterations, mesh))`` with the state donated, shared likewise."""
+    return _jitted_run(_traced_part(config), num_iterations, mesh)

@@ -9,8 +9,9 @@ from typing import Any
 import flax.linen as nn
 import jax
 import numpy as np
+from jax.sharding import Mesh
 
-from mars_jax import policies, rollout
+from mars_jax import policies, rollout, sharding
 from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvConfig, EnvParams
 
@@ -56,12 +57,19 @@ def paper_systems(
 
 
 def timed_rollout(
-    env: SwarmEnv, policy: policies.Policy, key: jax.Array, episodes: int, params: EnvParams
+    env: SwarmEnv,
+    policy: policies.Policy,
+    key: jax.Array,
+    episodes: int,
+    params: EnvParams,
+    mesh: Mesh | None = None,
 ) -> tuple[dict[str, np.ndarray], float]:
     """Per-episode metrics of ``episodes`` mazes drawn from ``key`` and the wall-clock seconds
     of the batched rollout (compilation excluded: compiled ahead, then timed to
-    ``block_until_ready``)."""
+    ``block_until_ready``). With a ``mesh`` the episodes are split over its devices."""
     states = rollout.new_mazes(env, key, episodes, params)
+    if mesh is not None:
+        states = sharding.shard_batch(states, mesh)
     compiled = jax.jit(lambda s: rollout.rollout(env, s, params, policy)).lower(states).compile()
     start = time.perf_counter()
     out = jax.block_until_ready(compiled(states))

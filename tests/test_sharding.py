@@ -1,0 +1,71 @@
+"""Two forced CPU devices (a fresh process: XLA_FLAGS must be set before JAX starts): training and
+evaluation on a 2-device mesh equal the 1-device results, and the env batch is really split."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+TWO = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+
+
+@pytest.fixture(scope="module")
+def report() -> dict:
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tests" / "two_devices.py")],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, env=TWO,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_training_on_two_devices_equals_one(report):
+    assert report["devices"] == 2
+    # Env-side numbers are exact; the loss and parameters differ only by float summation order.
+    exact = {k: v for k, v in report["metrics_equal"].items() if k not in ("loss", "q")}
+    assert all(exact.values()), exact
+    assert report["env_states_equal"]
+    assert report["loss_max_rel"] < 1e-5 and report["params_max_abs"] < 1e-6
+
+
+def test_the_env_batch_is_split_and_parameters_replicated(report):
+    assert report["env_spec"] == "P('env',)"
+    assert report["env_shard_rows"] == [2, 2] and report["shard_devices"] == 2  # 4 envs, 2 per device
+    assert report["params_replicated"]
+
+
+def test_evaluation_on_two_devices_equals_one(report):
+    for k in (1, 2):
+        assert all(report[f"eval_k{k}_equal"].values()), report[f"eval_k{k}_equal"]
+    assert report["eval_shard_rows"] == [2, 2]
+
+
+def test_train_cli_on_two_devices(tmp_path):
+    tiny = {
+        "size": 15, "num_envs": 4, "total_steps": 16, "maze_bank": 4, "buffer_size": 64, "learning_starts": 8,
+        "batch_size": 8, "features": [2, 4], "log_every": 2, "checkpoint_every": 2, "max_rounds": 40,
+        "eval_every": 0,
+    }  # fmt: skip
+    (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(tiny))
+    base = [sys.executable, "train.py", "--config", str(tmp_path / "tiny.yaml"), "--no-progress"]
+    bad = subprocess.run(
+        [*base, "--run-dir", str(tmp_path / "bad"), "--num-envs", "3", "--devices", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, env=TWO,
+    )  # fmt: skip
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0, bad.stderr
+    assert "num_envs (3) must be divisible by the number of devices (2)" in bad.stderr
+    assert not (tmp_path / "bad").exists()
+    good = subprocess.run(
+        [*base, "--run-dir", str(tmp_path / "good"), "--devices", "2", "--eval-episodes", "0"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, env=TWO,
+    )  # fmt: skip
+    assert good.returncode == 0, good.stderr[-3000:]
+    rows = [json.loads(ln) for ln in (tmp_path / "good" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [2, 4]

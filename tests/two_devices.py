@@ -1,0 +1,61 @@
+"""Run by tests/test_sharding.py in a fresh process with two forced CPU devices: training and
+evaluation on a 2-device mesh against the same on one device; prints one JSON line."""
+
+import os
+
+os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+
+import json  # noqa: E402
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mars_jax import dqn, evaluation, policies, sharding  # noqa: E402
+from mars_jax.env import SwarmEnv  # noqa: E402
+from mars_jax.types import EnvParams  # noqa: E402
+
+
+def main() -> None:
+    out: dict = {"devices": len(jax.devices())}
+    cfg = dqn.DQNConfig(
+        size=15, num_envs=4, total_steps=4 * 8, maze_bank=4, buffer_size=64, learning_starts=8,
+        batch_size=8, features=(2, 4), max_rounds=40,
+    )  # fmt: skip
+    mesh = sharding.make_mesh(2)
+    one, m1 = dqn.jitted_run(cfg, 8)(dqn.jitted_init(cfg)(jax.random.key(0)))
+    two, m2 = dqn.jitted_run(cfg, 8, mesh)(dqn.jitted_init(cfg, mesh)(jax.random.key(0)))
+    out["metrics_equal"] = {k: bool(np.array_equal(m1[k], m2[k], equal_nan=True)) for k in m1}
+    out["loss_max_rel"] = float(np.nanmax(np.abs(m1["loss"] - m2["loss"]) / np.abs(m1["loss"])))
+    diffs = jax.tree_util.tree_map(
+        lambda a, b: float(np.max(np.abs(np.asarray(a) - np.asarray(b)))), one.params, two.params
+    )
+    out["params_max_abs"] = max(jax.tree_util.tree_leaves(diffs))
+
+    def raw(x):
+        return jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+
+    leaves = zip(
+        jax.tree_util.tree_leaves(one.env_state), jax.tree_util.tree_leaves(two.env_state), strict=True
+    )
+    out["env_states_equal"] = all(bool(np.array_equal(raw(a), raw(b))) for a, b in leaves)
+    truth = two.env_state.truth
+    out["env_spec"] = str(truth.sharding.spec)
+    out["env_shard_rows"] = sorted(s.data.shape[0] for s in truth.addressable_shards)
+    out["shard_devices"] = len({s.device for s in truth.addressable_shards})
+    out["params_replicated"] = all(
+        x.sharding.is_fully_replicated for x in jax.tree_util.tree_leaves(two.params)
+    )
+
+    params = EnvParams(max_rounds=400)
+    for k in (1, 2):
+        env = SwarmEnv(size=15, num_agents=k)
+        a, _ = evaluation.timed_rollout(env, policies.greedy_policy, jax.random.key(5), 4, params)
+        b, _ = evaluation.timed_rollout(env, policies.greedy_policy, jax.random.key(5), 4, params, mesh)
+        out[f"eval_k{k}_equal"] = {m: bool(np.array_equal(a[m], b[m])) for m in a}
+    states = sharding.shard_batch(jax.numpy.zeros((4, 3)), mesh)
+    out["eval_shard_rows"] = sorted(s.data.shape[0] for s in states.addressable_shards)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
