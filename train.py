@@ -261,15 +261,12 @@ def train(args) -> int:
         import shutil
 
         shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    config_lib.dump(cfg, run_dir / "config.yaml")
-    mngr = checkpoint.manager(run_dir / "checkpoints")
-
     state = dqn.jitted_init(cfg, mesh)(jax.random.key(cfg.seed))
     wall_before = 0.0
     resume_from = None
-    if args.resume and mngr.latest_step() is not None:
-        state = checkpoint.restore_run(mngr, state)
+    saved_steps = sorted(int(p.name) for p in (run_dir / "checkpoints").glob("*") if p.name.isdigit())
+    if args.resume and saved_steps:  # restore before writing anything: a bad checkpoint touches nothing
+        state = checkpoint.restore_run(checkpoint.manager(run_dir / "checkpoints"), state)
         resume_from = int(state.iteration)
         prev = (
             (run_dir / "metrics.jsonl").read_text().splitlines()
@@ -282,6 +279,9 @@ def train(args) -> int:
     elif args.resume:
         resume_from = 0
         print(f"resuming {run_dir}: no checkpoint yet, starting from iteration 0")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config_lib.dump(cfg, run_dir / "config.yaml")
+    mngr = checkpoint.manager(run_dir / "checkpoints")
     log = MetricsLog(run_dir, resume_from)
 
     total = cfg.num_iterations

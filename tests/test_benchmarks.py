@@ -53,3 +53,26 @@ def test_train_throughput_benchmark_writes_json(tmp_path, capsys):
     assert payload["matmul_gflops"] > 0
     assert train_throughput.main(["--num-envs", "0", "--out", str(tmp_path / "x.json")]) == 2
     assert "--num-envs" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
+
+
+def test_sharding_benchmark_writes_json(tmp_path, capsys):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "sharding.json"
+    argv = ["--num-envs", "4", "--size", "15", "--steps", "1", "--repeats", "1", "--out", str(out)]
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    proc = subprocess.run(
+        [sys.executable, "benchmarks/sharding.py", *argv], cwd=root, env=env, capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["devices"] for r in rows] == [1, 2] and all(r["train_env_steps_per_s"] > 0 for r in rows)
+    bad = subprocess.run(
+        [sys.executable, "benchmarks/sharding.py", "--num-envs", "3", "--out", str(tmp_path / "x.json")],
+        cwd=root, env=env, capture_output=True, text=True,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "divisible" in bad.stderr and not (tmp_path / "x.json").exists()

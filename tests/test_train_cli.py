@@ -137,6 +137,8 @@ def _bad(tmp_path, tiny_config):
         ("missing_config", "config file not found"),
         ("existing_run_dir", "exists; pass --resume"),
         ("resume_nothing", "no run to continue"),
+        ("too_many_devices", "--devices: devices must be between 1 and"),
+        ("corrupt_checkpoint", "is unreadable"),
     ],
 )
 def test_bad_input_one_line_exit_2(case, message, tmp_path, tiny_config, capsys):
@@ -154,13 +156,35 @@ def test_bad_input_one_line_exit_2(case, message, tmp_path, tiny_config, capsys)
         "missing_config": ["--config", tmp_path / "missing.yaml", "--run-dir", tmp_path / "new"],
         "existing_run_dir": ["--config", tiny_config, "--run-dir", existing],
         "resume_nothing": ["--config", tiny_config, "--run-dir", tmp_path / "empty", "--resume"],
+        "too_many_devices": [*run, "--devices", 64],
+        "corrupt_checkpoint": ["--run-dir", _corrupt_run(tmp_path, tiny_config), "--resume"],
     }[case]
+    before = _snapshot(tmp_path / "corrupt")
     capsys.readouterr()
     assert run_main(*argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("train.py: error: ") and message in err, err
     assert not (tmp_path / "new").exists()
     assert (existing / "keep.txt").read_text() == "precious" and sorted(os.listdir(existing)) == ["keep.txt"]
+    assert _snapshot(tmp_path / "corrupt") == before
+
+
+def _corrupt_run(tmp_path: Path, tiny_config: Path) -> Path:
+    """A run directory whose only checkpoint is damaged."""
+    run_dir = tmp_path / "corrupt"
+    (run_dir / "checkpoints" / "4" / "default").mkdir(parents=True)
+    (run_dir / "checkpoints" / "4" / "default" / "junk").write_bytes(b"\x00garbage")
+    (run_dir / "config.yaml").write_text(tiny_config.read_text())
+    (run_dir / "metrics.jsonl").write_text('{"iteration": 2}\n')
+    return run_dir
+
+
+def _snapshot(directory: Path) -> dict:
+    if not directory.exists():
+        return {}
+    return {
+        str(p.relative_to(directory)): p.read_bytes() for p in sorted(directory.rglob("*")) if p.is_file()
+    }
 
 
 def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config):
