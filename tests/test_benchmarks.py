@@ -76,3 +76,17 @@ def test_sharding_benchmark_writes_json(tmp_path, capsys):
         cwd=root, env=env, capture_output=True, text=True,
     )  # fmt: skip
     assert bad.returncode == 2 and "divisible" in bad.stderr and not (tmp_path / "x.json").exists()
+
+
+def test_memory_benchmark_writes_json(tmp_path, capsys):
+    from benchmarks import memory
+
+    out = tmp_path / "memory.json"
+    assert memory.main(["--cases", "train:4:15,eval:4:15", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["case"] for r in rows] == ["train", "eval (MARS-5)"]
+    # The state's size is exact arithmetic: at 15x15 one env holds truth, swarm map, agent map and
+    # scanned mask (4 x 225 bytes) plus small counters.
+    assert 4 * 225 <= rows[0]["env_state_kb_per_env"] * 1024 < 4 * 225 + 512
+    assert all(r["peak_mb"] >= r["arguments_mb"] > 0 for r in rows)
+    assert memory.main(["--cases", "train:4:3", "--out", str(tmp_path / "x.json")]) == 2
