@@ -56,26 +56,17 @@ def test_train_throughput_benchmark_writes_json(tmp_path, capsys):
 
 
 def test_sharding_benchmark_writes_json(tmp_path, capsys):
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
+    # In this process JAX has one device: the 1-device row (the 2-device path is tests/test_sharding.py).
+    from benchmarks import sharding as sharding_bench
 
-    root = Path(__file__).resolve().parent.parent
     out = tmp_path / "sharding.json"
-    argv = ["--num-envs", "4", "--size", "15", "--steps", "1", "--repeats", "1", "--out", str(out)]
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    proc = subprocess.run(
-        [sys.executable, "benchmarks/sharding.py", *argv], cwd=root, env=env, capture_output=True, text=True
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    argv = ["--devices", "1", "--num-envs", "4", "--size", "15", "--steps", "1", "--repeats", "1"]
+    assert sharding_bench.main([*argv, "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [r["devices"] for r in rows] == [1, 2] and all(r["train_env_steps_per_s"] > 0 for r in rows)
-    bad = subprocess.run(
-        [sys.executable, "benchmarks/sharding.py", "--num-envs", "3", "--out", str(tmp_path / "x.json")],
-        cwd=root, env=env, capture_output=True, text=True,
-    )  # fmt: skip
-    assert bad.returncode == 2 and "divisible" in bad.stderr and not (tmp_path / "x.json").exists()
+    assert [r["devices"] for r in rows] == [1] and rows[0]["train_env_steps_per_s"] > 0
+    assert rows[0]["greedy5_decisions_per_s"] > 0 and rows[0]["speedup_vs_first"] == 1.0
+    assert sharding_bench.main(["--devices", "1,64", "--out", str(tmp_path / "x.json")]) == 2
+    assert "JAX sees" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
 
 
 def test_memory_benchmark_writes_json(tmp_path, capsys):

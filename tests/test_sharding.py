@@ -47,25 +47,24 @@ def test_evaluation_on_two_devices_equals_one(report):
     assert report["eval_shard_rows"] == [2, 2]
 
 
-def test_train_cli_on_two_devices(tmp_path):
-    tiny = {
-        "size": 15, "num_envs": 4, "total_steps": 16, "maze_bank": 4, "buffer_size": 64, "learning_starts": 8,
-        "batch_size": 8, "features": [2, 4], "log_every": 2, "checkpoint_every": 2, "max_rounds": 40,
-        "eval_every": 0,
-    }  # fmt: skip
-    (tmp_path / "tiny.yaml").write_text(yaml.safe_dump(tiny))
-    base = [sys.executable, "train.py", "--config", str(tmp_path / "tiny.yaml"), "--no-progress"]
-    bad = subprocess.run(
-        [*base, "--run-dir", str(tmp_path / "bad"), "--num-envs", "3", "--devices", "2"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300, env=TWO,
-    )  # fmt: skip
+def test_train_cli_on_two_devices(report, tmp_path):
+    # In the 2-device process: train.py --devices 2 ran and ended with the sharded run's parameters.
+    assert report["cli_rc"] == 0 and report["cli_iterations"] == [2, 4, 6, 8]
+    assert report["cli_params_equal"]
+    # An env count the devices cannot split: one line, exit 2, nothing written.
+    tiny = tmp_path / "tiny.yaml"
+    tiny.write_text(yaml.safe_dump({"size": 15, "num_envs": 3, "maze_bank": 4}))
+    cmd = [
+        sys.executable,
+        "train.py",
+        "--config",
+        str(tiny),
+        "--run-dir",
+        str(tmp_path / "bad"),
+        "--devices",
+        "2",
+    ]
+    bad = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, env=TWO)
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0, bad.stderr
     assert "num_envs (3) must be divisible by the number of devices (2)" in bad.stderr
     assert not (tmp_path / "bad").exists()
-    good = subprocess.run(
-        [*base, "--run-dir", str(tmp_path / "good"), "--devices", "2", "--eval-episodes", "0"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300, env=TWO,
-    )  # fmt: skip
-    assert good.returncode == 0, good.stderr[-3000:]
-    rows = [json.loads(ln) for ln in (tmp_path / "good" / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [2, 4]

@@ -6,11 +6,17 @@ import os
 os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
 
 import json  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 
-from mars_jax import dqn, evaluation, policies, sharding  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import train as train_cli  # noqa: E402
+from mars_jax import checkpoint, dqn, evaluation, policies, sharding  # noqa: E402
 from mars_jax.env import SwarmEnv  # noqa: E402
 from mars_jax.types import EnvParams  # noqa: E402
 
@@ -22,8 +28,16 @@ def main() -> None:
         batch_size=8, features=(2, 4), max_rounds=40,
     )  # fmt: skip
     mesh = sharding.make_mesh(2)
-    one, m1 = dqn.jitted_run(cfg, 8)(dqn.jitted_init(cfg)(jax.random.key(0)))
-    two, m2 = dqn.jitted_run(cfg, 8, mesh)(dqn.jitted_init(cfg, mesh)(jax.random.key(0)))
+
+    def chunks(state, mesh=None):  # 4 chunks of 2 iterations, as train.py runs them (log_every 2)
+        metrics = []
+        for _ in range(4):
+            state, m = dqn.jitted_run(cfg, 2, mesh)(state)
+            metrics.append(m)
+        return state, {k: np.concatenate([np.asarray(m[k]) for m in metrics]) for k in metrics[0]}
+
+    one, m1 = chunks(dqn.jitted_init(cfg)(jax.random.key(0)))
+    two, m2 = chunks(dqn.jitted_init(cfg, mesh)(jax.random.key(0)), mesh)
     out["metrics_equal"] = {k: bool(np.array_equal(m1[k], m2[k], equal_nan=True)) for k in m1}
     out["loss_max_rel"] = float(np.nanmax(np.abs(m1["loss"] - m2["loss"]) / np.abs(m1["loss"])))
     diffs = jax.tree_util.tree_map(
@@ -45,6 +59,20 @@ def main() -> None:
     out["params_replicated"] = all(
         x.sharding.is_fully_replicated for x in jax.tree_util.tree_leaves(two.params)
     )
+
+    # train.py --devices 2 on the same config: the same program, so the same parameters.
+    with tempfile.TemporaryDirectory() as tmp:
+        tiny = {**{k: getattr(cfg, k) for k in ("size", "num_envs", "total_steps", "maze_bank", "buffer_size",
+                "learning_starts", "batch_size", "max_rounds")}, "features": [2, 4], "log_every": 2,
+                "checkpoint_every": 4, "eval_every": 0}  # fmt: skip
+        (Path(tmp) / "tiny.yaml").write_text(yaml.safe_dump(tiny))
+        argv = ["--config", f"{tmp}/tiny.yaml", "--run-dir", f"{tmp}/run", "--devices", "2"]
+        out["cli_rc"] = train_cli.main([*argv, "--eval-episodes", "0", "--no-progress"])
+        rows = [json.loads(ln) for ln in (Path(tmp) / "run" / "metrics.jsonl").read_text().splitlines()]
+        out["cli_iterations"] = [r["iteration"] for r in rows]
+        _, cli_params, _ = checkpoint.load_model(Path(tmp) / "run" / "model")
+        same = jax.tree_util.tree_map(lambda a, b: bool(np.array_equal(a, b)), cli_params, two.params)
+        out["cli_params_equal"] = all(jax.tree_util.tree_leaves(same))
 
     params = EnvParams(max_rounds=400)
     for k in (1, 2):
