@@ -63,9 +63,20 @@ def test_buffer_wraps_around():
     buf = replay.add(buf, _transitions(8, 4))  # ids 8, 9 fill the end; 10, 11 overwrite slots 0, 1
     assert int(buf.size) == 10 and int(buf.pointer) == 2
     np.testing.assert_array_equal(buf.data.action, [10, 11, 2, 3, 4, 5, 6, 7, 8, 9])
-    np.testing.assert_array_equal(buf.data.obs[:, 0, 0], np.array([10, 11, 2, 3, 4, 5, 6, 7, 8, 9]) % 3)
+    stored = replay.unpack(buf.data.obs)
+    np.testing.assert_array_equal(stored[:, 0, 0], np.array([10, 11, 2, 3, 4, 5, 6, 7, 8, 9]) % 3)
     with pytest.raises(ValueError, match="does not fit"):
         replay.add(buf, _transitions(0, 11))
+
+
+@pytest.mark.parametrize("window", [2, 3, 5, 45])
+def test_pack_unpack_round_trip(window):
+    codes = jax.random.randint(jax.random.key(window), (7, window, window), 0, 4).astype(jnp.int8)
+    packed = replay.pack(codes)
+    assert packed.dtype == jnp.uint8 and packed.shape == (7, -(-window * window // 4))
+    np.testing.assert_array_equal(replay.unpack(packed), codes)
+    # By hand: codes 1, 2, 0, 3 in one byte are 1 + 2 * 4 + 0 * 16 + 3 * 64 = 201.
+    np.testing.assert_array_equal(replay.pack(jnp.array([[1, 2], [0, 3]], jnp.int8)), [201])
 
 
 def test_buffer_samples_only_written_slots():
@@ -154,7 +165,7 @@ def test_iterations_learn_and_count(tiny_run):
     assert not np.allclose(dense(s2.target_params), dense(s0.params))
     assert int(s2.buffer.size) == 48 and int(s2.buffer.pointer) == 48
     # The stored observations are the env's own (the first 8 slots are the reset observations).
-    np.testing.assert_array_equal(s2.buffer.data.obs[:8], s0.obs)
+    np.testing.assert_array_equal(replay.unpack(s2.buffer.data.obs[:8]), s0.obs)
 
 
 def test_run_does_not_retrace(tiny_run):

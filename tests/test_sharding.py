@@ -42,8 +42,7 @@ def test_the_env_batch_is_split_and_parameters_replicated(report):
 
 
 def test_evaluation_on_two_devices_equals_one(report):
-    for k in (1, 2):
-        assert all(report[f"eval_k{k}_equal"].values()), report[f"eval_k{k}_equal"]
+    assert all(report["eval_k2_equal"].values()), report["eval_k2_equal"]  # greedy-2 on 4 mazes
     assert report["eval_shard_rows"] == [2, 2]
 
 

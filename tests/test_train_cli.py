@@ -187,7 +187,7 @@ def _snapshot(directory: Path) -> dict:
     }
 
 
-def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config):
+def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config, capsys):
     run_dir = tmp_path / "run"
     cfg = yaml.safe_load(tiny_config.read_text())
     cfg.update(total_steps=4 * 4000, log_every=2, checkpoint_every=10_000)
@@ -208,13 +208,20 @@ def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config):
     assert saved is not None and saved >= 2
     rows = [json.loads(ln) for ln in metrics.read_text().splitlines()]
     assert rows[-1]["iteration"] == saved  # nothing after the checkpoint is lost or orphaned
-    # Resume (with a shorter total so the test ends quickly).
-    done = subprocess.run(
-        [*cmd, "--resume", "--total-steps", str(4 * (saved + 4)), "--eval-episodes", "0", "--no-progress"],
-        cwd=ROOT, capture_output=True, text=True, timeout=180,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    assert f"from iteration {saved}" in done.stdout
+    # Resume in this process (a shorter total so the test ends quickly; the compiled functions
+    # are shared with the other tiny runs here).
+    argv = [
+        "--run-dir",
+        run_dir,
+        "--resume",
+        "--total-steps",
+        4 * (saved + 4),
+        "--eval-episodes",
+        0,
+        "--no-progress",
+    ]
+    assert run_main(*argv) == 0
+    assert f"from iteration {saved}" in capsys.readouterr().out
     assert checkpoint.manager(run_dir / "checkpoints").latest_step() == saved + 4
 
 

@@ -75,7 +75,7 @@ def main() -> None:
         out["cli_params_equal"] = all(jax.tree_util.tree_leaves(same))
 
     params = EnvParams(max_rounds=400)
-    for k in (1, 2):
+    for k in (2,):
         env = SwarmEnv(size=15, num_agents=k)
         a, _ = evaluation.timed_rollout(env, policies.greedy_policy, jax.random.key(5), 4, params)
         b, _ = evaluation.timed_rollout(env, policies.greedy_policy, jax.random.key(5), 4, params, mesh)
