@@ -29,6 +29,19 @@ def _series(payload: dict, system: str, metric: str):
     return sizes, means, halves
 
 
+def _save(fig, ax, path: str | Path, xlabel: str, ylabel: str, title: str) -> Path:
+    """Label, grid, legend and write a one-panel figure."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def fig4a_reward(payload: dict, path: str | Path) -> Path:
     """Total reward (sum over agents) against maze size, one line per system, 95% bars."""
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -36,15 +49,14 @@ def fig4a_reward(payload: dict, path: str | Path) -> Path:
         x, y, e = _series(payload, name, "reward")
         if x:
             ax.errorbar(x, y, yerr=e, fmt=STYLE[name], capsize=3, label=_label(name, payload))
-    ax.set_xlabel("maze side L (cells)")
-    ax.set_ylabel("total reward (new squares - steps)")
-    ax.set_title("Fig. 4a: reward vs maze size")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(
+        fig,
+        ax,
+        path,
+        "maze side L (cells)",
+        "total reward (new squares - steps)",
+        "Fig. 4a: reward vs maze size",
+    )
 
 
 def fig4b_time(payload: dict, path: str | Path) -> Path:
@@ -85,15 +97,7 @@ def fig4c_agents(payload: dict, path: str | Path) -> Path:
         y = [by_k[str(k)]["metrics"]["reward"]["mean"] for k in ks]
         e = [by_k[str(k)]["metrics"]["reward"]["ci95"] for k in ks]
         ax.errorbar(ks, y, yerr=e, fmt="D-", capsize=3, label=f"L={size}")
-    ax.set_xlabel("agents k")
-    ax.set_ylabel("MARS total reward")
-    ax.set_title("Fig. 4c: MARS reward vs number of agents")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, ax, path, "agents k", "MARS total reward", "Fig. 4c: MARS reward vs number of agents")
 
 
 def terminal_table(payload: dict) -> str:

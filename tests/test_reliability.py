@@ -17,26 +17,14 @@ import jax
 import numpy as np
 import pytest
 import yaml
+from tiny import TINY as TINY_BASE
 
 import train as train_cli
 from mars_jax import checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 
-TINY = {
-    "size": 15,
-    "num_envs": 4,
-    "total_steps": 4 * 30,
-    "maze_bank": 4,
-    "buffer_size": 64,
-    "learning_starts": 8,
-    "batch_size": 8,
-    "features": [2, 4],
-    "log_every": 2,
-    "checkpoint_every": 2,
-    "max_rounds": 40,
-    "eval_every": 0,
-}
+TINY = {**TINY_BASE, "total_steps": 4 * 30, "eval_every": 0}
 VOLATILE = ("wall_s", "env_steps_per_s")  # the only metrics allowed to differ run to run
 
 

@@ -15,25 +15,12 @@ import jax
 import numpy as np
 import pytest
 import yaml
+from tiny import TINY
 
 import train as train_cli
 from mars_jax import checkpoint, dqn
 
 ROOT = Path(__file__).resolve().parent.parent
-
-TINY = {
-    "size": 15,
-    "num_envs": 4,
-    "total_steps": 4 * 6,
-    "maze_bank": 4,
-    "buffer_size": 64,
-    "learning_starts": 8,
-    "batch_size": 8,
-    "features": [2, 4],
-    "log_every": 2,
-    "checkpoint_every": 2,
-    "max_rounds": 40,
-}
 
 
 @pytest.fixture

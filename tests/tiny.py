@@ -1,0 +1,16 @@
+"""The tiny training config the train.py tests share (15x15 mazes, 4 envs, a 2/4-filter CNN):
+one compilation serves every test that uses it (the other keys only steer the host loop)."""
+
+TINY = {
+    "size": 15,
+    "num_envs": 4,
+    "total_steps": 4 * 6,
+    "maze_bank": 4,
+    "buffer_size": 64,
+    "learning_starts": 8,
+    "batch_size": 8,
+    "features": [2, 4],
+    "log_every": 2,
+    "checkpoint_every": 2,
+    "max_rounds": 40,
+}
