@@ -264,8 +264,8 @@ def train(args) -> int:
     state = dqn.jitted_init(cfg, mesh)(jax.random.key(cfg.seed))
     wall_before = 0.0
     resume_from = None
-    saved_steps = sorted(int(p.name) for p in (run_dir / "checkpoints").glob("*") if p.name.isdigit())
-    if args.resume and saved_steps:  # restore before writing anything: a bad checkpoint touches nothing
+    # Restore before writing anything: a bad checkpoint leaves the run directory as it was.
+    if args.resume and checkpoint.saved_steps(run_dir / "checkpoints"):
         state = checkpoint.restore_run(checkpoint.manager(run_dir / "checkpoints"), state)
         resume_from = int(state.iteration)
         prev = (

@@ -50,6 +50,13 @@ def manager(directory: str | Path, max_to_keep: int = 2) -> ocp.CheckpointManage
     return ocp.CheckpointManager(Path(directory).absolute(), options=options)
 
 
+def saved_steps(directory: str | Path) -> list[int]:
+    """The complete checkpoints' steps in ``directory``, oldest first, without creating it
+    (orbax names a finished checkpoint by its step; an unfinished save has a temporary name)."""
+    directory = Path(directory)
+    return sorted(int(p.name) for p in directory.iterdir() if p.name.isdigit()) if directory.is_dir() else []
+
+
 def save_run(mngr: ocp.CheckpointManager, state: RunnerState) -> int:
     """Save ``state`` under its iteration number and wait until it is on disk."""
     step = int(state.iteration)

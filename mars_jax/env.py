@@ -95,14 +95,17 @@ class _Base:
         )
         return maps.encode_observation(windows)
 
+    def local_plans(self, state: EnvState) -> planners.LocalPlan:
+        """Every agent's ``planners.local_plan`` (leading axis k)."""
+        return jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
+
     def action_mask(self, state: EnvState) -> jax.Array:
         """bool[k, A]: feasible cluster actions of each agent."""
-        plan = jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
-        return plan.feasible
+        return self.local_plans(state).feasible
 
     def move_mask(self, state: EnvState) -> jax.Array:
         """bool[k, A]: feasible cluster actions whose goal is not the agent's own cell (they move it)."""
-        plan = jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
+        plan = self.local_plans(state)
         return plan.feasible & jnp.any(plan.goal != state.agents.pos[:, None, :], axis=-1)
 
     def coverage(self, state: EnvState) -> jax.Array:

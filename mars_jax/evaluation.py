@@ -15,27 +15,6 @@ from mars_jax import policies, rollout, sharding
 from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvConfig, EnvParams
 
-
-def run_systems(
-    systems: dict[str, tuple[SwarmEnv, policies.Policy]],
-    key: jax.Array,
-    episodes: int,
-    params: EnvParams,
-) -> dict[str, dict[str, np.ndarray]]:
-    """Roll out every system on the same ``episodes`` mazes and start cells.
-
-    All systems of one call must share the maze size; each system's env sets k. The mazes and
-    starts come from ``key`` alone (agent i of a k-agent system starts where agent i of any
-    other system with at least i + 1 agents does). Returns per-episode metric arrays.
-    """
-    out = {}
-    for name, (env, policy) in systems.items():
-        states = rollout.new_mazes(env, key, episodes, params)
-        run = jax.jit(lambda s, env=env, policy=policy: rollout.rollout(env, s, params, policy))
-        out[name] = jax.tree_util.tree_map(np.asarray, run(states))
-    return out
-
-
 SYSTEMS = ("greedy-1", "rl-1", "greedy-k", "MARS-k")
 METRICS = ("reward", "steps", "makespan", "decisions", "coverage", "global_calls", "fallbacks", "rounds")
 
@@ -74,6 +53,23 @@ def timed_rollout(
     start = time.perf_counter()
     out = jax.block_until_ready(compiled(states))
     return {k: np.asarray(v) for k, v in out.items()}, time.perf_counter() - start
+
+
+def run_systems(
+    systems: dict[str, tuple[SwarmEnv, policies.Policy]],
+    key: jax.Array,
+    episodes: int,
+    params: EnvParams,
+) -> dict[str, dict[str, np.ndarray]]:
+    """Roll out every system on the same ``episodes`` mazes and start cells.
+
+    All systems of one call must share the maze size; each system's env sets k. The mazes and
+    starts come from ``key`` alone (agent i of a k-agent system starts where agent i of any
+    other system with at least i + 1 agents does). Returns per-episode metric arrays.
+    """
+    return {
+        name: timed_rollout(env, policy, key, episodes, params)[0] for name, (env, policy) in systems.items()
+    }
 
 
 def summarise(values: np.ndarray) -> dict[str, float]:

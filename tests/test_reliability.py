@@ -33,11 +33,6 @@ def write_config(path: Path, **overrides) -> Path:
     return path
 
 
-def finished_steps(directory: Path) -> list[int]:
-    """Checkpoint steps on disk (finalised ones are plain integers; looking creates nothing)."""
-    return sorted(int(p.name) for p in directory.glob("*") if p.name.isdigit()) if directory.is_dir() else []
-
-
 def rows_of(run_dir: Path) -> list[dict]:
     return [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines()]
 
@@ -80,7 +75,9 @@ def test_sigkill_then_resume_equals_the_uninterrupted_run(straight, tmp_path):
         stderr=subprocess.PIPE,
     )
     deadline = time.time() + 300
-    while time.time() < deadline and not finished_steps(run_dir / "checkpoints") and proc.poll() is None:
+    while (
+        time.time() < deadline and not checkpoint.saved_steps(run_dir / "checkpoints") and proc.poll() is None
+    ):
         time.sleep(0.1)
     assert proc.poll() is None, proc.stderr.read().decode()
     time.sleep(random.Random(os.getpid()).uniform(0.0, 1.0))  # a random moment, maybe mid-save
