@@ -13,7 +13,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from mars_jax import maps, maze, moves, planners, spaces
+from mars_jax import maps, maze, moves, observations, planners, spaces
 from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics, init_agents, zero_metrics
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
@@ -88,15 +88,23 @@ class _Base:
             key=k_next,
         )
 
-    def observe(self, state: EnvState) -> jax.Array:
-        """float32[k, window, window, 4]: each agent's local map, encoded."""
-        windows = jax.vmap(lambda g, p: maps.local_window(g, p, self.cfg.window))(
-            state.agents.map, state.agents.pos
+    def view(self, grid: jax.Array, pos: jax.Array, plan: planners.LocalPlan | None) -> jax.Array:
+        """One agent's observation (``observations.observe``) from its map, cell and local plan."""
+        c = self.cfg
+        return observations.observe(
+            c.observation, grid, pos, plan, c.window, c.clusters_per_side, c.path_bound, c.lidar_range
         )
-        return maps.encode_observation(windows)
+
+    def observe(self, state: EnvState) -> jax.Array:
+        """float32[k, *observation_shape]: each agent's observation of kind ``cfg.observation``."""
+        plans = self.local_plans(state) if self.cfg.observation != "map" else None
+        return jax.vmap(self.view)(state.agents.map, state.agents.pos, plans)
 
     def local_plans(self, state: EnvState) -> planners.LocalPlan:
-        """Every agent's ``planners.local_plan`` (leading axis k)."""
+        """Every agent's ``planners.local_plan`` (leading axis k): the one the state carries
+        (``ExplorationEnv``) or planned now."""
+        if state.plan is not None:
+            return state.plan
         return jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
 
     def action_mask(self, state: EnvState) -> jax.Array:
@@ -107,6 +115,12 @@ class _Base:
         """bool[k, A]: feasible cluster actions whose goal is not the agent's own cell (they move it)."""
         plan = self.local_plans(state)
         return plan.feasible & jnp.any(plan.goal != state.agents.pos[:, None, :], axis=-1)
+
+    def frontier_mask(self, state: EnvState) -> jax.Array:
+        """bool[k, A]: cluster actions whose goal is a reachable frontier cell. A move there
+        reveals at least one cell, so masking to these removes both stalls of the training MDP
+        (the infeasible pick and the 0-step move); the mask is empty exactly at a dead end."""
+        return self.local_plans(state).frontier
 
     def coverage(self, state: EnvState) -> jax.Array:
         """float32: fraction of the maze's FREE cells known to the swarm (tracked, O(1))."""
@@ -120,9 +134,14 @@ class _Base:
     def action_space(self, params: EnvParams | None = None) -> spaces.Discrete:
         return spaces.Discrete(self.cfg.num_actions)
 
+    @property
+    def observation_shape(self) -> tuple[int, ...]:
+        return observations.shape(self.cfg.observation, self.cfg.window, self.cfg.clusters_per_side)
+
     def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
-        w = self.cfg.window
-        return spaces.Box(0.0, 1.0, (w, w, maps.NUM_CHANNELS), jnp.float32)
+        """Every kind's values lie in [-1, 1] (``"map"`` and ``"distance"`` in [0, 1])."""
+        low = -1.0 if self.cfg.observation == "features" else 0.0
+        return spaces.Box(low, 1.0, self.observation_shape, jnp.float32)
 
 
 class SwarmEnv(_Base):
@@ -231,12 +250,21 @@ class ExplorationEnv(_Base):
     ``params.infeasible_reward`` and the agent stays; a feasible one walks to the cluster's goal
     and earns new_squares - steps; a move of 0 steps (the goal is the agent's own cell: an
     "idle" move, ``info["idle"]``) earns ``params.idle_reward`` (default 0, Eq. 1 as written).
-    A dead end after the move ends the local episode
-    (``terminated``); the greedy global planner then moves the agent on before the next
-    observation. Reaching ``params.coverage`` ends the maze (``terminated``) and a new maze
-    follows; ``params.max_rounds`` decisions in one maze truncate it (``truncated``). With
-    ``train=False`` the step follows Algorithm 1 instead (fallbacks, as ``SwarmEnv``).
-    Observations are float32[45, 45, 4]; rewards and flags are scalars.
+    A dead end after the move ends the local episode (``terminated``); the greedy global
+    planner then moves the agent on before the next observation. With
+    ``params.charge_relocation`` the planner's walk is charged to this transition instead and
+    the episode goes on (``terminated`` only when the maze ends), so a maze's return is its
+    evaluation reward. Reaching ``params.coverage`` ends the maze (``terminated``) and a new
+    maze follows; ``params.max_rounds`` decisions in one maze truncate it (``truncated``).
+
+    The state carries the local plan of the next decision (``EnvState.plan``), made once per
+    transition and used by the step, the observation and the masks; a state edited by hand
+    needs ``with_plan``. With ``train=False`` the step follows Algorithm 1 instead (fallbacks,
+    as ``SwarmEnv``; no plan is carried). Observations are float32[*observation_shape];
+    rewards and flags are scalars. ``info["final_observation"]`` / ``info["final_mask"]`` are
+    s' of the transition and its ``frontier_mask`` (``info["final_greedy_action"]``: the greedy
+    local planner's cluster there, -1 at a dead end): after the move, before the relocation and
+    before any new maze; with ``charge_relocation``, after the relocation while the maze goes on.
     """
 
     def __init__(self, cfg: EnvConfig | None = None, **overrides):
@@ -244,6 +272,16 @@ class ExplorationEnv(_Base):
         if self.cfg.num_agents != 1:
             raise ValueError(f"ExplorationEnv has one agent, got num_agents={self.cfg.num_agents}")
         self._swarm = SwarmEnv(self.cfg)
+
+    def with_plan(self, state: EnvState) -> EnvState:
+        """``state`` carrying the local plan at its agent's cell (train mode; unchanged otherwise)."""
+        if not self.cfg.train:
+            return state
+        plan = planners.local_plan(state.agents.map[0], state.agents.pos[0], self.cfg)
+        return state.replace(plan=jax.tree_util.tree_map(lambda x: x[None], plan))
+
+    def new_maze(self, key, params, truth=None, starts=None) -> EnvState:
+        return self.with_plan(super().new_maze(key, params, truth, starts).replace(plan=None))
 
     def reset(self, key: jax.Array, params: EnvParams | None = None):
         params = params or self.default_params
@@ -258,7 +296,7 @@ class ExplorationEnv(_Base):
         cfg = self.cfg
         action = jnp.clip(jnp.asarray(action, jnp.int32), 0, cfg.num_actions - 1)
         agent: AgentState = _index(state.agents, 0)
-        plan = planners.local_plan(agent.map, agent.pos, cfg)
+        plan: planners.LocalPlan = _index(state.plan, 0)  # planned when this state was made
         feasible = plan.feasible[action]
         path, steps = planners.local_path(plan, plan.goal[action], cfg)
         steps = jnp.where(feasible, steps, 0)
@@ -267,14 +305,16 @@ class ExplorationEnv(_Base):
         )
         free_known = state.free_known + new_free
         idle = feasible & (steps == 0)  # the goal is the agent's own cell: it does not move
-        reward = jnp.where(idle, params.idle_reward, moves.reward(feasible, new, steps, params))
+        move_reward = jnp.where(idle, params.idle_reward, moves.reward(feasible, new, steps, params))
         pos = jnp.where(feasible, path[steps], agent.pos)
         explored = self.explored(free_known, state.free_total, params)
-        dead_end = planners.local_plan(agent_map, pos, cfg).dead_end & ~explored
-        # s' of this transition: before the global planner moves on and before any new maze.
-        final_obs = maps.encode_observation(maps.local_window(agent_map, pos, cfg.window))
+        moved = planners.local_plan(agent_map, pos, cfg)
+        dead_end = moved.dead_end & ~explored
+        # s' before the global planner moves on and before any new maze.
+        moved_obs, moved_mask = self.view(agent_map, pos, moved), moved.frontier
+        moved_greedy = jnp.where(moved.dead_end, -1, moved.greedy_action)
 
-        # The local episode ended at a dead end: the greedy global planner moves the agent on.
+        # A dead end: the greedy global planner moves the agent on.
         g_path, g_steps, reachable = planners.greedy_global(agent_map, jnp.where(dead_end, pos, -1), cfg)
         g_steps = jnp.where(dead_end, g_steps, 0)
         agent_map, scanned, swarm_map, g_new, g_free = moves.walk(
@@ -283,10 +323,13 @@ class ExplorationEnv(_Base):
         free_known = free_known + g_free
         pos = jnp.where(dead_end & reachable, g_path[g_steps], pos)
         coverage = free_known / jnp.maximum(state.free_total, 1)
+        relocation = (g_new - g_steps).astype(jnp.float32)
+        charge = jnp.asarray(params.charge_relocation, bool)
+        reward = move_reward + jnp.where(charge & dead_end, relocation, 0.0)
 
         m = state.metrics
         metrics = Metrics(
-            reward=m.reward + reward + (g_new - g_steps).astype(jnp.float32),
+            reward=m.reward + move_reward + relocation,
             steps=m.steps + steps + g_steps,
             decisions=m.decisions + 1,
             global_calls=m.global_calls + dead_end.astype(jnp.int32),
@@ -295,8 +338,8 @@ class ExplorationEnv(_Base):
         )
         agent = agent.replace(map=agent_map, scanned=scanned, pos=pos, last_new=new)
         rounds = state.round + 1
-        terminated = explored | dead_end
         maze_over = self.explored(free_known, state.free_total, params) | (dead_end & ~reachable)
+        terminated = jnp.where(charge, maze_over, explored | dead_end)
         truncated = ~terminated & (rounds >= params.max_rounds)
         maze_done = maze_over | truncated
         state = state.replace(
@@ -306,6 +349,13 @@ class ExplorationEnv(_Base):
             metrics=metrics,
             round=rounds,
         )
+        fresh = super().new_maze(state.key, params).replace(plan=None)
+        state = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(maze_done, a, b), fresh, state.replace(plan=None)
+        )
+        state = self.with_plan(state)  # the next decision's plan: one more BFS per transition
+        obs = self.observe(state)[0]
+        go_on = charge & dead_end & ~maze_done  # s' is the next decision
         info = {
             "terminated": terminated,
             "truncated": truncated,
@@ -315,10 +365,13 @@ class ExplorationEnv(_Base):
             "new_squares": new,
             "steps": steps,
             "dead_end": dead_end,
+            "relocation_reward": jnp.where(dead_end, relocation, 0.0),
             "coverage": coverage,
-            "metrics": state.metrics,
-            "final_observation": final_obs,
+            "metrics": metrics,
+            "final_observation": jnp.where(go_on, obs, moved_obs),
+            "final_mask": jnp.where(go_on, state.plan.frontier[0], moved_mask),
+            "final_greedy_action": jnp.where(
+                go_on, jnp.where(state.plan.dead_end[0], -1, state.plan.greedy_action[0]), moved_greedy
+            ),
         }
-        fresh = self.new_maze(state.key, params)
-        state = jax.tree_util.tree_map(lambda a, b: jnp.where(maze_done, a, b), fresh, state)
-        return self.observe(state)[0], state, reward, terminated | truncated, info
+        return obs, state, reward, terminated | truncated, info

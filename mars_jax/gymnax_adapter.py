@@ -28,7 +28,6 @@ try:
 except ImportError as err:  # pragma: no cover - depends on the optional extra
     raise ImportError("mars_jax.gymnax_adapter needs gymnax: pip install 'mars-jax[gymnax]'") from err
 
-from mars_jax import maps
 from mars_jax.env import ExplorationEnv
 from mars_jax.types import EnvParams, EnvState
 
@@ -81,5 +80,6 @@ class GymnaxExploration(_gymnax_env.Environment):
         return _gymnax_spaces.Discrete(self.env.cfg.num_actions)
 
     def observation_space(self, params: EnvParams | None = None):
-        w = self.env.cfg.window
-        return _gymnax_spaces.Box(0.0, 1.0, (w, w, maps.NUM_CHANNELS), jnp.float32)
+        """Follows ``EnvConfig.observation`` (``ExplorationEnv.observation_space``)."""
+        space = self.env.observation_space(params)
+        return _gymnax_spaces.Box(space.low, space.high, space.shape, jnp.float32)

@@ -20,7 +20,9 @@ class LocalPlan(NamedTuple):
     """What the agent's local map offers (grid coordinates throughout)."""
 
     feasible: jax.Array  # bool[A]: the cluster holds a FREE cell reachable within the bound
+    frontier: jax.Array  # bool[A]: ... and a reachable frontier cell (its goal is one): the action mask
     goal: jax.Array  # int32[A, 2]: nearest reachable frontier cell of the cluster, else FREE cell
+    goal_dist: jax.Array  # int32[A]: path length to the goal (-1 where infeasible)
     dead_end: jax.Array  # bool: no reachable frontier cell in the window
     greedy_goal: jax.Array  # int32[2]: nearest reachable frontier cell of the window
     greedy_action: jax.Array  # int32: its cluster
@@ -59,7 +61,9 @@ def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
     greedy_action = maps.cluster_index_map(w, per_side)[greedy_cell // w, greedy_cell % w]
     return LocalPlan(
         feasible=best_free < big,
+        frontier=best_front < big,
         goal=to_grid(best).astype(jnp.int32),
+        goal_dist=jnp.where(best < big, best // (w * w), paths.UNREACHABLE).astype(jnp.int32),
         dead_end=greedy_key == big,
         greedy_goal=to_grid(greedy_key).astype(jnp.int32),
         greedy_action=greedy_action.astype(jnp.int32),

@@ -256,7 +256,7 @@ class ReferencePlan:
         front = front_box[off : off + window, off : off + window]
         c = window // per_side
         top = (self.pos[0] - window // 2, self.pos[1] - window // 2)
-        self.feasible, self.goal = [], []
+        self.feasible, self.goal, self.frontier, self.goal_dist = [], [], [], []
         best_front = None
         for a in range(per_side * per_side):
             r0, c0 = (a // per_side) * c, (a % per_side) * c
@@ -266,7 +266,9 @@ class ReferencePlan:
             fronts = [x for x in cells if front[x[1], x[2]]]
             pick = min(fronts) if fronts else (min(cells) if cells else None)
             self.feasible.append(bool(cells))
+            self.frontier.append(bool(fronts))
             self.goal.append((top[0] + pick[1], top[1] + pick[2]) if pick else self.pos)
+            self.goal_dist.append(int(pick[0]) if pick else -1)
             if fronts and (best_front is None or min(fronts) < best_front[0]):
                 best_front = (min(fronts), a)
         self.dead_end = best_front is None
@@ -406,9 +408,10 @@ class ReferenceSwarm:
 class ReferenceExploration(ReferenceSwarm):
     """The single-agent training MDP (mars_jax.env.ExplorationEnv, train mode), one maze."""
 
-    def __init__(self, truth, start, idle_reward=0.0, **kwargs):
+    def __init__(self, truth, start, idle_reward=0.0, charge_relocation=False, **kwargs):
         super().__init__(truth, [start], **kwargs)
         self.idle_reward = idle_reward
+        self.charge_relocation = charge_relocation
 
     def step(self, action: int) -> dict:
         plan = ReferencePlan(self.maps[0], self.pos[0], self.window, self.per_side, self.box, self.bound)
@@ -426,16 +429,19 @@ class ReferenceExploration(ReferenceSwarm):
         after = ReferencePlan(self.maps[0], self.pos[0], self.window, self.per_side, self.box, self.bound)
         dead_end = after.dead_end and not explored
         reachable = True
+        relocation = 0
         if dead_end:
             path = global_path(self.maps[0], self.pos[0], self.max_path)
             reachable = path is not None
             if reachable:
-                self.walk(0, path)
+                relocation = self.walk(0, path) - (len(path) - 1)
                 self.pos[0] = path[-1]
+        if self.charge_relocation:
+            reward += relocation
         self.last_new[0] = new
         self.round += 1
-        terminated = explored or dead_end
         maze_over = self.explored() or (dead_end and not reachable)
+        terminated = maze_over if self.charge_relocation else (explored or dead_end)
         truncated = not terminated and self.round >= self.max_rounds
         return dict(
             reward=reward,
@@ -444,7 +450,48 @@ class ReferenceExploration(ReferenceSwarm):
             new_squares=new,
             steps=steps,
             dead_end=dead_end,
+            relocation_reward=float(relocation),
             terminated=terminated,
             truncated=truncated,
             maze_done=maze_over or truncated,
         )
+
+
+def cluster_features(grid: np.ndarray, pos, plan: ReferencePlan, window=45, per_side=5, bound=96, radius=10):
+    """mars_jax.observations.cluster_features, cell by cell: float64[per_side**2, 12]."""
+    c = window // per_side
+    half = window // 2
+    top = (pos[0] - half, pos[1] - half)
+    win = crop(grid, pos, window, WALL)
+    off = (plan.box - window) // 2
+    dist = plan.field[off : off + window, off : off + window]
+    front = frontier(win) & (dist >= 0)
+    fronts = [plan.goal_dist[a] for a in range(per_side**2) if plan.frontier[a]]
+    nearest = min(fronts) if fronts else None
+    wide = crop(grid, pos, window + 2 * radius, WALL)
+    centre = (per_side - 1) / 2
+    rows = []
+    for a in range(per_side**2):
+        r0, c0 = (a // per_side) * c, (a % per_side) * c
+        block = win[r0 : r0 + c, c0 : c0 + c]
+        g = plan.goal[a]
+        gr, gc = g[0] - top[0] + radius, g[1] - top[1] + radius
+        near = (wide[gr - radius : gr + radius + 1, gc - radius : gc + radius + 1] == UNKNOWN).sum()
+        feasible = plan.feasible[a]
+        rows.append(
+            [
+                float(feasible),
+                float(plan.frontier[a]),
+                plan.goal_dist[a] / bound if feasible else 0.0,
+                (plan.goal_dist[a] - nearest) / bound if plan.frontier[a] else 1.0,
+                (block == UNKNOWN).mean(),
+                (block == FREE).mean(),
+                (block == WALL).mean(),
+                front[r0 : r0 + c, c0 : c0 + c].mean(),
+                near / (2 * radius + 1) ** 2 if feasible else 0.0,
+                (a // per_side - centre) / centre,
+                (a % per_side - centre) / centre,
+                (grid != UNKNOWN).mean(),
+            ]
+        )
+    return np.array(rows)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import chex
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from mars_jax import lidar, maps, maze
+from mars_jax import lidar, maps, maze, observations
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,7 +24,10 @@ class EnvConfig:
     agent, over paths of at most ``path_bound`` steps; global_bound: longest global-planner
     path (default 4 * size, at least path_bound; a longer one is walked in pieces, one decision
     each); loop_memory: ring buffer of positions for the loop check;
-    train: the paper's training MDP (no fallbacks) rather than Algorithm 1's deployment.
+    train: the paper's training MDP (no fallbacks) rather than Algorithm 1's deployment;
+    observation: what ``observe`` returns, one of ``observations.KINDS`` (``"map"``, the
+    paper's local map; ``"distance"``, the map with a BFS path-length channel; ``"features"``,
+    per-cluster planner features).
     """
 
     size: int = 50
@@ -40,6 +44,7 @@ class EnvConfig:
     global_bound: int | None = None
     loop_memory: int = 32
     train: bool = True
+    observation: str = "map"
 
     def __post_init__(self):
         maze.lattice(self.size, self.width, self.thickness)  # raises ValueError naming the problem
@@ -62,6 +67,7 @@ class EnvConfig:
             if not ok:
                 raise ValueError(message)
         lidar.ray_table(self.num_rays, self.lidar_range)
+        observations.check_kind(self.observation)
 
     @property
     def num_actions(self) -> int:
@@ -87,7 +93,11 @@ class EnvParams:
     (swarm) or decisions (single agent) before the maze is truncated; infeasible_reward: the
     reward of an infeasible action (-10); idle_reward: in the training MDP, the reward of a
     feasible action whose goal is the agent's own cell (a move of 0 steps: 0 by Eq. 1; the
-    README's training notes say what -10 did); loop_fraction: maze loops.
+    README's training notes say what -10 did); charge_relocation: in the training MDP, a
+    move that reaches a dead end also earns the greedy global planner's walk (its new squares
+    minus its steps) and does not end the local episode (it bootstraps from where the planner
+    takes the agent), so that the training return equals the evaluation reward (False: the
+    paper's local episodes); loop_fraction: maze loops.
     """
 
     coverage: float = 0.8
@@ -95,6 +105,7 @@ class EnvParams:
     max_rounds: int = 2000
     infeasible_reward: float = -10.0
     idle_reward: float = 0.0
+    charge_relocation: bool = False
     loop_fraction: float = 0.0
     maze_bank: chex.Array | None = None  # int8[M, L, L]: resets draw from these (else generate)
 
@@ -135,6 +146,9 @@ class EnvState:
     free_known: chex.Array  # int32 of them known to the swarm (coverage = free_known / free_total)
     round: chex.Array  # int32 rounds (or decisions) so far in this maze
     key: chex.Array  # PRNG key used for the next reset
+    # ExplorationEnv (training MDP): the agent's local plan at its current cell, planned when
+    # the state was made and handed on to the next decision (leading axis 1). SwarmEnv: None.
+    plan: Any = None
 
 
 def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentState:

@@ -90,16 +90,18 @@ def two_corridors():
     return truth, known
 
 
-def with_map(state, known, pos):
+def with_map(state, known, pos, env=None):
+    """``state`` with the agent's map and cell replaced (and, for the training MDP, replanned)."""
     agents = state.agents.replace(map=jnp.asarray(known)[None], pos=jnp.asarray([pos], jnp.int32))
-    return state.replace(agents=agents, swarm_map=jnp.asarray(known))
+    state = state.replace(agents=agents, swarm_map=jnp.asarray(known))
+    return env.with_plan(state) if isinstance(env, ExplorationEnv) else state
 
 
 def test_dead_end_ends_the_local_episode_and_global_planner_relocates(train_env):
     env, step = train_env
     truth, known = two_corridors()
     state, params = start(env, truth, (22, 12))
-    state = with_map(state, known, (22, 12))
+    state = with_map(state, known, (22, 12), env)
     # Cluster 11 covers columns -1..7: no frontier there, so its goal is the nearest FREE cell.
     _, after, reward, done, info = step(jax.random.key(1), state, 11, params)
     assert int(info["steps"]) == 5 and int(info["new_squares"]) == 0 and float(reward) == -5.0
@@ -112,11 +114,35 @@ def test_dead_end_ends_the_local_episode_and_global_planner_relocates(train_env)
     np.testing.assert_array_equal(np.asarray(after.agents.map[0]), expected)
 
 
+def test_charged_relocation_earns_the_walk_and_goes_on(train_env):
+    """charge_relocation: the dead-end move of the test above also earns the global planner's
+    walk, its new squares minus its 23 steps, and the episode goes on from (22, 30)."""
+    env, step = train_env
+    truth, known = two_corridors()
+    state, params = start(env, truth, (22, 12))
+    state = with_map(state, known, (22, 12), env)
+    _, after, reward, done, info = step(jax.random.key(1), state, 11, params.replace(charge_relocation=True))
+    walked = np.maximum(known, scans(truth, [(22, c) for c in range(7, 31)]))
+    new = int((walked != U).sum() - (known != U).sum())
+    assert new > 0 and float(info["relocation_reward"]) == new - 23
+    assert float(reward) == -5.0 + new - 23 and float(after.metrics.reward[0]) == float(reward)
+    assert bool(info["dead_end"]) and not bool(info["terminated"]) and not bool(done)
+    assert tuple(np.asarray(after.agents.pos[0])) == (22, 30)
+    # s' is the next decision (at (22, 30)): the step's observation, with its plan's mask.
+    obs_next = env.observe(after)[0]
+    np.testing.assert_array_equal(np.asarray(info["final_observation"]), np.asarray(obs_next))
+    np.testing.assert_array_equal(np.asarray(info["final_mask"]), np.asarray(after.plan.frontier[0]))
+    assert np.asarray(info["final_mask"]).any()
+    # Uncharged (the paper's): the same move ends the local episode at (22, 7) with -5.
+    _, _, reward, done, info = step(jax.random.key(1), state, 11, params)
+    assert float(reward) == -5.0 and bool(info["terminated"]) and not np.asarray(info["final_mask"]).any()
+
+
 def test_idle_move_costs_idle_reward_and_the_agent_stays(train_env):
     env, step = train_env
     truth, known = two_corridors()
     state, params = start(env, truth, (22, 12))
-    state = with_map(state, known, (22, 12))
+    state = with_map(state, known, (22, 12), env)
     # Cluster 12 covers columns 8..16: no frontier there, so its goal is the agent's own cell.
     for idle_reward in (-10.0, 0.0):
         p = params.replace(idle_reward=idle_reward)

@@ -48,3 +48,12 @@ def test_adapter_matches_the_environment():
     b = jax.jit(base.env.step)(jax.random.key(1), state2, jnp.int32(12), params)
     np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(b[0]))
     assert float(a[2]) == float(b[2])
+
+
+@pytest.mark.parametrize("kind", ["distance", "features"])
+def test_adapter_observation_space_follows_the_kind(kind):
+    base = GymnaxExploration(size=15, observation=kind)
+    obs, _ = jax.jit(base.reset)(jax.random.key(0), base.default_params)
+    space = base.observation_space(base.default_params)
+    assert space.shape == obs.shape == base.env.observation_shape
+    assert bool(space.contains(obs))

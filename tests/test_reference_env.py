@@ -41,13 +41,16 @@ def test_swarm_matches_reference_round_by_round(size, k, loops):
         assert global_calls > 0  # dead ends and the global planner were exercised
 
 
-def test_exploration_env_matches_reference_step_by_step():
+@pytest.mark.parametrize("charge", [False, True], ids=["paper-episodes", "charged"])
+def test_exploration_env_matches_reference_step_by_step(charge):
     env = ExplorationEnv(size=101)
-    params = env.default_params
+    params = env.default_params.replace(charge_relocation=charge)
     step = jax.jit(env.step)
     rng = np.random.default_rng(0)
     state = env.new_maze(jax.random.key(3), params)
-    ref = reference.ReferenceExploration(np.asarray(state.truth), tuple(np.asarray(state.agents.pos[0])))
+    ref = reference.ReferenceExploration(
+        np.asarray(state.truth), tuple(np.asarray(state.agents.pos[0])), charge_relocation=charge
+    )
     seen_dead_end = False
     for t in range(600):
         plan = reference.ReferencePlan(ref.maps[0], ref.pos[0])
@@ -67,6 +70,7 @@ def test_exploration_env_matches_reference_step_by_step():
             "new_squares",
             "steps",
             "dead_end",
+            "relocation_reward",
             "terminated",
             "truncated",
             "maze_done",

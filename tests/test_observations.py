@@ -1,0 +1,158 @@
+"""Observation kinds and the action mask against plain references: the frontier mask against the
+planner, the distance channel against ``paths.bfs_distances``, the cluster features against a
+cell-by-cell NumPy version, and the replay forms round trip."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mars_jax import maps, observations, paths, reference
+from mars_jax.env import ExplorationEnv, SwarmEnv
+
+SIZE = 41
+
+
+@pytest.fixture(scope="module")
+def visited_states():
+    """States of the training MDP along random-frontier walks on 41x41 mazes (6 envs x 12
+    steps, so maps from the first scan to well explored), with their features and distance
+    observations and every decision's plan."""
+    env = ExplorationEnv(size=SIZE, observation="features")
+    dist_env = ExplorationEnv(size=SIZE, observation="distance")
+    params = env.default_params.replace(max_rounds=1000)
+    n, steps = 6, 12
+
+    @jax.jit
+    def walk(key):
+        k_reset, k_run = jax.random.split(key)
+        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
+
+        def body(state, k):
+            k_act, k_step = jax.random.split(k)
+            mask = jax.vmap(env.frontier_mask)(state)[:, 0]
+            logits = jnp.where(mask, 0.0, -jnp.inf)
+            action = jax.random.categorical(k_act, jnp.where(mask.any(-1, keepdims=True), logits, 0.0))
+            feats = jax.vmap(env.observe)(state)[:, 0]
+            dist = jax.vmap(dist_env.observe)(state)[:, 0]
+            _, after, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(k_step, n), state, action, params
+            )
+            return after, (feats, dist, state)  # the observations of the state before the step
+
+        return jax.lax.scan(body, state, jax.random.split(k_run, steps))[1]
+
+    feats, dist, states = walk(jax.random.key(0))
+    flat = lambda x: x.reshape(n * steps, *x.shape[2:])  # noqa: E731
+    return env, np.asarray(flat(feats)), np.asarray(flat(dist)), jax.tree_util.tree_map(flat, states)
+
+
+def _state(states, i):
+    return jax.tree_util.tree_map(lambda x: x[i], states)
+
+
+def test_the_state_carries_the_plan_of_its_cell(visited_states):
+    env, _, _, states = visited_states
+    for i in range(0, states.round.shape[0], 7):
+        s = _state(states, i)
+        fresh = env.with_plan(s.replace(plan=None))
+        for a, b in zip(
+            jax.tree_util.tree_leaves(s.plan), jax.tree_util.tree_leaves(fresh.plan), strict=True
+        ):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_frontier_mask_goals_are_frontier_cells_and_empty_exactly_at_dead_ends(visited_states):
+    env, _, _, states = visited_states
+    for i in range(states.round.shape[0]):
+        s = _state(states, i)
+        grid, pos = np.asarray(s.agents.map[0]), tuple(np.asarray(s.agents.pos[0]))
+        plan = reference.ReferencePlan(grid, pos)
+        mask = np.asarray(env.frontier_mask(s))[0]
+        np.testing.assert_array_equal(mask, np.array(plan.frontier))
+        front = reference.frontier(grid)
+        goals = np.asarray(s.plan.goal[0])
+        for a in np.flatnonzero(mask):
+            assert front[tuple(goals[a])], (i, a)  # the goal is a frontier cell ...
+            assert tuple(goals[a]) != pos  # ... so the move is not a stall
+        assert (not mask.any()) == plan.dead_end == bool(s.plan.dead_end[0])
+    # A dead end by hand: the two-corridor map of test_env (its only frontier is off the window).
+    truth = np.full((45, 45), maps.WALL, np.int8)
+    truth[22, 1:44] = maps.FREE
+    known = np.full((45, 45), maps.UNKNOWN, np.int8)
+    known[21, 0:32] = known[23, 0:32] = maps.WALL
+    known[22, 0] = maps.WALL
+    known[22, 1:31] = maps.FREE
+    hand = ExplorationEnv(size=45)
+    s = hand.new_maze(jax.random.key(0), hand.default_params, jnp.asarray(truth), jnp.array([[22, 3]]))
+    s = hand.with_plan(s.replace(agents=s.agents.replace(map=jnp.asarray(known)[None])))
+    assert not np.asarray(hand.frontier_mask(s)).any() and bool(s.plan.dead_end[0])
+    s = hand.with_plan(s.replace(agents=s.agents.replace(pos=jnp.array([[22, 12]]))))
+    assert np.asarray(hand.frontier_mask(s))[0].tolist() == [a == 14 for a in range(25)]  # (22, 30)
+
+
+def test_distance_channel_equals_bfs_in_the_search_box(visited_states):
+    env, _, dist, states = visited_states
+    cfg = env.cfg
+    for i in range(0, states.round.shape[0], 5):
+        s = _state(states, i)
+        grid, pos = s.agents.map[0], s.agents.pos[0]
+        box = maps.crop(grid == maps.FREE, pos, cfg.search_box, False)
+        d = np.asarray(paths.bfs_distances(box, jnp.array([cfg.search_box // 2] * 2), cfg.path_bound))
+        off = (cfg.search_box - cfg.window) // 2
+        d = d[off : off + cfg.window, off : off + cfg.window]
+        expected = np.where(d >= 0, 1.0 - d / (cfg.path_bound + 1), 0.0)
+        np.testing.assert_allclose(dist[i][..., 3], expected, rtol=0, atol=1e-6)
+        assert dist[i][cfg.window // 2, cfg.window // 2, 3] == 1.0  # the agent's own cell
+        window = maps.local_window(grid, pos, cfg.window)
+        np.testing.assert_array_equal(dist[i][..., :3].argmax(-1), np.asarray(window))
+
+
+def test_cluster_features_equal_the_cell_by_cell_reference(visited_states):
+    env, feats, _, states = visited_states
+    assert feats.shape[1:] == (25, observations.NUM_FEATURES)
+    for i in range(0, states.round.shape[0], 3):
+        s = _state(states, i)
+        grid, pos = np.asarray(s.agents.map[0]), tuple(int(v) for v in np.asarray(s.agents.pos[0]))
+        expected = reference.cluster_features(grid, pos, reference.ReferencePlan(grid, pos))
+        np.testing.assert_allclose(feats[i], expected, rtol=1e-6, atol=1e-6, err_msg=f"state {i}")
+    # Exactly one nearest frontier goal has excess 0 unless goals tie; masked clusters only.
+    mask = feats[..., 1] > 0
+    assert ((feats[..., 3] == 0) <= mask).all()
+    assert ((feats[..., 3][mask] >= 0) & (feats[..., 3][mask] <= 1)).all()
+
+
+@pytest.mark.parametrize("kind", observations.KINDS)
+def test_replay_forms_round_trip(kind, visited_states):
+    env, feats, dist, states = visited_states
+    if kind == "features":
+        obs = jnp.asarray(feats[:8])
+    elif kind == "distance":
+        obs = jnp.asarray(dist[:8])
+    else:
+        obs = jax.vmap(ExplorationEnv(size=SIZE).observe)(_state(states, slice(0, 8)))[:, 0]
+    stored = observations.compact(kind, obs, env.cfg.path_bound)
+    back = observations.expand(kind, stored, env.cfg.path_bound)
+    if kind == "features":  # float16: a relative error below 1e-3
+        assert stored["features"].dtype == jnp.float16
+        np.testing.assert_allclose(back, obs, rtol=1e-3, atol=1e-3)
+    else:  # exact
+        np.testing.assert_array_equal(np.asarray(back), np.asarray(obs))
+    nbytes = sum(x[0].nbytes for x in jax.tree_util.tree_leaves(stored))
+    assert (
+        nbytes
+        == {"map": 507, "distance": 507 + 45 * 45, "features": 25 * observations.NUM_FEATURES * 2}[kind]
+    )
+
+
+@pytest.mark.parametrize("kind", observations.KINDS)
+def test_observation_space_follows_the_kind(kind):
+    env = SwarmEnv(size=15, num_agents=2, observation=kind)
+    space = env.observation_space()
+    obs = env.observe(env.new_maze(jax.random.key(0), env.default_params))
+    assert space.shape == observations.shape(kind) and obs.shape == (2, *space.shape)
+    assert bool(space.contains(obs[0])) and bool(space.contains(obs[1]))
+    with pytest.raises(ValueError, match="observation must be one of"):
+        ExplorationEnv(size=15, observation="pixels")
