@@ -99,8 +99,8 @@ class MetricsLog:
 
     COLUMNS = [
         "iteration", "env_steps", "grad_steps", "wall_s", "env_steps_per_s", "epsilon", "reward",
-        "infeasible", "idle", "dead_end", "loss", "q", "mazes", "maze_return", "maze_coverage",
-        "maze_decisions", "val_ratio", "val_infeasible",
+        "infeasible", "idle", "dead_end", "agree", "loss", "q", "demo_loss", "mazes", "maze_return",
+        "maze_coverage", "maze_decisions", "val_ratio", "val_infeasible",
     ]  # fmt: skip
 
     def __init__(self, run_dir: Path, resume_from: int | None):
@@ -157,8 +157,8 @@ def summarise_chunk(m: dict, rs, wall: float, dt: float, cfg) -> dict:
     m = {k: np.asarray(v, np.float64) for k, v in m.items()}
     mazes = float(m["mazes"].sum())
     per_maze = lambda k: float(m[k].sum() / mazes) if mazes else float("nan")
-    loss = m["loss"][~np.isnan(m["loss"])]
-    q = m["q"][~np.isnan(m["q"])]
+    finite = lambda k: m[k][~np.isnan(m[k])]  # noqa: E731
+    loss, q, demo = finite("loss"), finite("q"), finite("demo_loss")
     return {
         "iteration": int(rs.iteration),
         "env_steps": int(rs.env_steps),
@@ -170,8 +170,10 @@ def summarise_chunk(m: dict, rs, wall: float, dt: float, cfg) -> dict:
         "infeasible": float(m["infeasible"].mean()),
         "idle": float(m["idle"].mean()),
         "dead_end": float(m["dead_end"].mean()),
+        "agree": float(m["agree"].mean()),
         "loss": float(loss.mean()) if loss.size else float("nan"),
         "q": float(q.mean()) if q.size else float("nan"),
+        "demo_loss": float(demo.mean()) if demo.size else float("nan"),
         "mazes": int(mazes),
         "maze_return": per_maze("maze_return"),
         "maze_coverage": per_maze("maze_coverage"),
@@ -291,7 +293,7 @@ def train(args) -> int:
     best = json.loads(best_file.read_text()) if args.resume and best_file.is_file() else None
     if cfg.eval_every:
         validate = evaluation.make_validator(
-            cfg.network(), cfg.size, jax.random.fold_in(jax.random.key(cfg.seed), 777), cfg.eval_episodes
+            cfg, jax.random.fold_in(jax.random.key(cfg.seed), 777), cfg.eval_episodes
         )
 
     def meta(wall: float) -> dict:
@@ -402,7 +404,7 @@ def train(args) -> int:
     )
     if args.eval_episodes:
         report = evaluation.single_agent_report(
-            cfg.network(), state.params, cfg.size, jax.random.key(cfg.seed + 10_000), args.eval_episodes
+            cfg, state.params, cfg.size, jax.random.key(cfg.seed + 10_000), args.eval_episodes
         )
         (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
         print(

@@ -19,6 +19,7 @@ import orbax.checkpoint as ocp
 
 from mars_jax import config as config_lib
 from mars_jax.dqn import DQNConfig, RunnerState
+from mars_jax.env import ExplorationEnv
 
 MODEL_FILE = "model.json"
 
@@ -106,8 +107,8 @@ def load_model(path: str | Path) -> tuple[DQNConfig, Any, dict[str, Any]]:
     except (json.JSONDecodeError, KeyError, TypeError, config_lib.ConfigError) as e:
         raise CheckpointError(f"{meta_file} is corrupt: {str(e).splitlines()[0]}") from None
     net = cfg.network()
-    w = cfg.env_config().window
-    template = jax.eval_shape(lambda: net.init(jax.random.key(0), jnp.zeros((1, w, w, 4), jnp.float32)))
+    shape = ExplorationEnv(cfg.env_config()).observation_shape
+    template = jax.eval_shape(lambda: net.init(jax.random.key(0), jnp.zeros((1, *shape), jnp.float32)))
     try:
         params = ocp.StandardCheckpointer().restore(path / "params", template)
     except Exception as e:

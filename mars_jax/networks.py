@@ -1,8 +1,13 @@
-"""The Q-network: the paper's CNN (two 3x3 convolutions, stride 1 then 2, ReLU, a dense head).
+"""The Q-networks: the paper's CNN and a cheaper cluster-aligned network.
 
-``QNetwork()(obs)`` maps float32[B, 45, 45, C] observations to float32[B, 25] Q-values. Widths,
-strides and the convolution's implementation are fields; the parameters are the same pytree for
-either implementation, so a checkpoint runs with both.
+- ``QNetwork`` (the paper's): two 3x3 convolutions, stride 1 then 2, ReLU, a dense head;
+  float32[B, 45, 45, C] -> float32[B, 25]. Widths, strides and the convolution's implementation
+  are fields; the parameters are the same pytree for either implementation.
+- ``ClusterQNetwork``: one cell of its 5x5 grid per cluster action. A map observation
+  [B, 45, 45, C] is cut into its 9x9 clusters (a 9x9, stride-9 layer), a feature observation
+  [B, 25, F] is already one row per cluster; then 3x3 layers on the 5x5 grid (LayerNorm,
+  residual) and a head shared by all clusters, so cluster a's Q-value is computed where
+  cluster a is. Optionally dueling: Q = V + A - mean(A).
 """
 
 from __future__ import annotations
@@ -91,3 +96,43 @@ def encode(codes: jax.Array) -> jax.Array:
 def decode(obs: jax.Array) -> jax.Array:
     """float32[..., S, S, 4] observations -> int8[..., S, S] cell codes (the compact replay form)."""
     return jnp.argmax(obs[..., :3], axis=-1).astype(jnp.int8)
+
+
+class ClusterQNetwork(nn.Module):
+    """Per-cluster Q-values from a [B, S, S, C] map or a [B, A, F] feature observation.
+
+    Input layer -> ReLU -> ``layers`` x (3x3 conv on the per_side x per_side grid, LayerNorm,
+    ReLU, residual) -> per-cluster Dense(1) (the advantage, with ``dueling``; the value comes
+    from the grid's mean). Returns float32[B, per_side**2].
+    """
+
+    num_actions: int = 25
+    width: int = 64
+    layers: int = 2
+    dueling: bool = True
+    layer_norm: bool = True
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        per_side = int(round(self.num_actions**0.5))
+        b = obs.shape[0]
+        if obs.ndim == 4:  # a map: [B, S, S, C] -> its clusters [B, per_side, per_side, c*c*C]
+            s, ch = obs.shape[1], obs.shape[3]
+            c = s // per_side
+            x = obs.reshape(b, per_side, c, per_side, c, ch).transpose(0, 1, 3, 2, 4, 5)
+            x = x.reshape(b, per_side, per_side, c * c * ch)
+        else:  # features: [B, A, F]
+            x = obs.reshape(b, per_side, per_side, obs.shape[-1])
+        h = nn.relu(nn.Dense(self.width, name="embed")(x.astype(jnp.float32)))
+        for i in range(self.layers):
+            pad = jnp.pad(h, ((0, 0), (1, 1), (1, 1), (0, 0)))
+            y = nn.Dense(self.width, name=f"grid_{i}")(patches(pad, 3, 1))
+            if self.layer_norm:
+                y = nn.LayerNorm(name=f"norm_{i}")(y)
+            h = h + nn.relu(y)
+        adv = nn.Dense(1, name="advantage")(h).reshape(b, self.num_actions)
+        if not self.dueling:
+            return adv
+        pooled = nn.relu(nn.Dense(self.width, name="value_hidden")(h.mean(axis=(1, 2))))
+        value = nn.Dense(1, name="value")(pooled)
+        return value + adv - adv.mean(axis=-1, keepdims=True)

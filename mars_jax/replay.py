@@ -1,14 +1,15 @@
 """A uniform replay buffer in JAX: fixed-size circular arrays, written a batch at a time.
 
-Observations go in as int8 cell codes (``networks.decode``: UNKNOWN, FREE, WALL) and are stored
-bit-packed, four 2-bit codes a byte (``pack``): 507 bytes for a 45x45 window, 64x smaller than
-the float32 observation. ``sample`` unpacks them, and ``networks.encode`` restores the
-observation exactly.
+The buffer stores any pytree of arrays (``Transition`` for the Double DQN trainer), one slot
+per leading index. Observations go in in their compact forms (``observations.compact``: 2-bit
+cell codes packed four a byte with ``pack``, bytes, float16), action masks as bits of one
+``uint32`` (``pack_mask``).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import chex
 import jax
@@ -18,28 +19,39 @@ from flax import struct
 
 @struct.dataclass
 class Transition:
-    """One transition per leading index: obs / next_obs int8[..., S, S] (in a ``Buffer``: packed,
-    uint8[..., ceil(S * S / 4)]), action int32, reward float32, terminal bool (no bootstrap)."""
+    """One (n-step) transition per leading index.
 
-    obs: chex.Array
+    obs / next_obs: compact observations (``observations.compact``); action int32; reward
+    float32: the (n-step) return, unscaled; discount float32: the bootstrap's weight
+    gamma^m * (1 - terminal), m the steps the return covers (0 ends the return there);
+    next_mask uint32: bits of the actions the target's argmax may take at next_obs (all ones
+    when unmasked); mask uint32: those at obs; expert int32: the greedy planner's cluster at
+    obs (-1 where it has none: a dead end); next_expert int32: the same at next_obs.
+    """
+
+    obs: Any
     action: chex.Array
     reward: chex.Array
-    next_obs: chex.Array
-    terminal: chex.Array
+    discount: chex.Array
+    next_obs: Any
+    next_mask: chex.Array
+    mask: chex.Array
+    expert: chex.Array
+    next_expert: chex.Array
 
 
 @struct.dataclass
 class Buffer:
-    """``data`` holds ``capacity`` transitions; ``pointer`` is the next slot, ``size`` how many
-    slots have been written (at most ``capacity``)."""
+    """``data`` holds ``capacity`` slots (a pytree, leading axis); ``pointer`` is the next slot,
+    ``size`` how many slots have been written (at most ``capacity``)."""
 
-    data: Transition
+    data: Any
     pointer: chex.Array  # int32
     size: chex.Array  # int32
 
     @property
     def capacity(self) -> int:
-        return self.data.action.shape[0]
+        return jax.tree_util.tree_leaves(self.data)[0].shape[0]
 
 
 def pack(codes: jax.Array) -> jax.Array:
@@ -61,28 +73,35 @@ def unpack(packed: jax.Array) -> jax.Array:
     return codes.reshape(*lead, 4 * n)[..., : s * s].reshape(*lead, s, s).astype(jnp.int8)
 
 
-def init(capacity: int, window: int) -> Buffer:
-    """An empty buffer of ``capacity`` transitions of ``window`` x ``window`` observations."""
+def pack_mask(mask: jax.Array) -> jax.Array:
+    """bool[..., A] (A <= 32) -> uint32[...]: action a is bit a."""
+    a = mask.shape[-1]
+    if a > 32:
+        raise ValueError(f"pack_mask holds at most 32 actions, got {a}")
+    bits = mask.astype(jnp.uint32) << jnp.arange(a, dtype=jnp.uint32)
+    return jnp.sum(bits, axis=-1, dtype=jnp.uint32)
+
+
+def unpack_mask(bits: jax.Array, num_actions: int) -> jax.Array:
+    """The inverse of ``pack_mask``: uint32[...] -> bool[..., num_actions]."""
+    return ((bits[..., None] >> jnp.arange(num_actions, dtype=jnp.uint32)) & 1).astype(bool)
+
+
+def init(capacity: int, example: Any) -> Buffer:
+    """An empty buffer of ``capacity`` slots shaped like ``example`` (a pytree of one slot's
+    arrays, or of ``jax.ShapeDtypeStruct``)."""
     if capacity < 1:
         raise ValueError(f"buffer capacity must be positive, got {capacity}")
-    packed = -(-(window * window) // 4)
-    data = Transition(
-        obs=jnp.zeros((capacity, packed), jnp.uint8),
-        action=jnp.zeros(capacity, jnp.int32),
-        reward=jnp.zeros(capacity, jnp.float32),
-        next_obs=jnp.zeros((capacity, packed), jnp.uint8),
-        terminal=jnp.zeros(capacity, bool),
-    )
+    data = jax.tree_util.tree_map(lambda x: jnp.zeros((capacity, *x.shape), x.dtype), example)
     return Buffer(data=data, pointer=jnp.int32(0), size=jnp.int32(0))
 
 
-def add(buffer: Buffer, batch: Transition) -> Buffer:
-    """Write a batch of B transitions (B <= capacity) at the pointer, wrapping around."""
-    n = batch.action.shape[0]
+def add(buffer: Buffer, batch: Any) -> Buffer:
+    """Write a batch of B slots (leading axis B <= capacity) at the pointer, wrapping around."""
+    n = jax.tree_util.tree_leaves(batch)[0].shape[0]
     if n > buffer.capacity:
         raise ValueError(f"a batch of {n} transitions does not fit a buffer of {buffer.capacity}")
     idx = (buffer.pointer + jnp.arange(n, dtype=jnp.int32)) % buffer.capacity
-    batch = batch.replace(obs=pack(batch.obs), next_obs=pack(batch.next_obs))
     data = jax.tree_util.tree_map(lambda d, b: d.at[idx].set(b), buffer.data, batch)
     return Buffer(
         data=data,
@@ -91,8 +110,7 @@ def add(buffer: Buffer, batch: Transition) -> Buffer:
     )
 
 
-def sample(buffer: Buffer, key: jax.Array, batch_size: int) -> Transition:
-    """``batch_size`` transitions drawn uniformly (with replacement) from the written slots."""
+def sample(buffer: Buffer, key: jax.Array, batch_size: int) -> Any:
+    """``batch_size`` slots drawn uniformly (with replacement) from the written ones."""
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buffer.size, 1))
-    batch = jax.tree_util.tree_map(lambda d: d[idx], buffer.data)
-    return batch.replace(obs=unpack(batch.obs), next_obs=unpack(batch.next_obs))
+    return jax.tree_util.tree_map(lambda d: d[idx], buffer.data)

@@ -49,13 +49,17 @@ def check_divisible(name: str, value: int, mesh: Mesh) -> None:
 
 def runner_shardings(state: Any, mesh: Mesh) -> Any:
     """A pytree like ``state`` (a ``dqn.RunnerState``, concrete or abstract) of shardings: env
-    states and observations split over envs, everything else replicated."""
+    states, observations and the pending n-step transitions split over envs, everything else
+    replicated."""
     rep = replicated(mesh)
     env = batched(mesh)
     out = jax.tree_util.tree_map(lambda _: rep, state)
+    split = lambda tree: jax.tree_util.tree_map(lambda _: env, tree)  # noqa: E731
     return out.replace(
-        env_state=jax.tree_util.tree_map(lambda _: env, state.env_state),
-        obs=env,
+        env_state=split(state.env_state),
+        obs=split(state.obs),
+        pending=split(state.pending),
+        pending_end=env,
     )
 
 

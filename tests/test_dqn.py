@@ -17,14 +17,69 @@ from mars_jax import dqn, maps, networks, replay
 def test_double_dqn_target_by_hand():
     reward = jnp.array([1.0, 2.0, -10.0, 0.5])
     terminal = jnp.array([False, True, False, False])  # row 2 truncated-or-running: bootstraps
+    discount = 0.9 * (1.0 - terminal.astype(jnp.float32))
     q_online = jnp.array([[0.0, 5.0, 1.0], [9.0, 0.0, 0.0], [0.0, 0.0, 3.0], [2.0, 2.0, 1.0]])
     q_target = jnp.array([[7.0, -1.0, 4.0], [1.0, 1.0, 1.0], [0.5, 0.25, 2.0], [3.0, 8.0, 0.0]])
-    y = dqn.double_dqn_targets(reward, terminal, q_online, q_target, gamma=0.9, reward_scale=0.5)
+    y = dqn.double_dqn_targets(reward, discount, q_online, q_target, reward_scale=0.5)
     # argmax online: 1, 0, 2, 0 (first of the tie) -> target values -1, (terminal), 2, 3
     expected = [0.5 * 1.0 + 0.9 * -1.0, 0.5 * 2.0, 0.5 * -10.0 + 0.9 * 2.0, 0.5 * 0.5 + 0.9 * 3.0]
     np.testing.assert_allclose(y, expected, rtol=1e-6)
     # Double DQN differs from plain DQN (max of the target) on row 0: 4.0 would be used there.
     assert float(y[0]) != pytest.approx(0.5 + 0.9 * 4.0)
+    # A mask limits the online argmax: row 0 without action 1 takes action 2 (online 1.0 > 0.0),
+    # row 3 with only action 2 takes it; an empty mask (row 1) is irrelevant when terminal.
+    mask = jnp.array([[True, False, True], [False, False, False], [True, True, True], [False, False, True]])
+    y = dqn.double_dqn_targets(reward, discount, q_online, q_target, 0.5, mask)
+    np.testing.assert_allclose(y, [0.5 + 0.9 * 4.0, 1.0, -5.0 + 1.8, 0.25 + 0.9 * 0.0], rtol=1e-6)
+
+
+def test_large_margin_loss_by_hand():
+    q = jnp.array([[1.0, 3.0, 2.0], [1.0, 3.0, 2.0], [0.0, 0.0, 5.0], [4.0, 0.0, 0.0]])
+    expert = jnp.array([1, 2, 2, -1])
+    # Row 0: the expert's is the best by more than the margin: max(1 + .5, 3, 2 + .5) - 3 = 0.
+    # Row 1: max(1.5, 3.5, 2) - 2 = 1.5. Row 2: max(.5, .5, 5) - 5 = 0. Row 3: no expert: 0.
+    np.testing.assert_allclose(dqn.large_margin_loss(q, expert, 0.5), [0.0, 1.5, 0.0, 0.0])
+    # Masked: action 1 is out of row 1's mask, so only 1 + .5 competes: max(1.5, 2) - 2 = 0.
+    mask = jnp.array([[True] * 3, [True, False, True], [True] * 3, [True] * 3])
+    np.testing.assert_allclose(dqn.large_margin_loss(q, expert, 0.5, mask), [0.0, 0.0, 0.0, 0.0])
+
+
+def _window(rewards, discounts, ends, gamma):
+    """A one-env window of one-step transitions whose obs / next_obs name their time step."""
+    n = len(rewards)
+    t = jnp.arange(n)
+    one = replay.Transition(
+        obs={"t": t},
+        action=t.astype(jnp.int32),
+        reward=jnp.asarray(rewards, jnp.float32),
+        discount=jnp.asarray(discounts, jnp.float32),
+        next_obs={"t": t + 100},
+        next_mask=(t + 1000).astype(jnp.uint32),
+        mask=t.astype(jnp.uint32),
+        expert=t.astype(jnp.int32),
+        next_expert=(t + 10).astype(jnp.int32),
+    )
+    batch = jax.tree_util.tree_map(lambda x: x[None], one)
+    out = dqn.n_step_transition(batch, jnp.asarray(ends)[None], gamma)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[0], out)
+
+
+def test_n_step_transition_by_hand():
+    g = 0.5
+    # No end in the window: r0 + g r1 + g^2 r2, bootstrap from s'_2 with g^2 * d_2 = g^3.
+    out = _window([1.0, 2.0, 4.0], [g, g, g], [False, False, False], g)
+    assert out.reward == 1 + g * 2 + g * g * 4 and out.discount == g**3
+    assert out.next_obs["t"] == 102 and out.next_mask == 1002 and out.next_expert == 12
+    assert out.obs["t"] == 0 and out.action == 0 and out.mask == 0 and out.expert == 0
+    # A terminal at step 1: the return stops there and does not bootstrap (d_1 = 0).
+    out = _window([1.0, 2.0, 4.0], [g, 0.0, g], [False, True, False], g)
+    assert out.reward == 1 + g * 2 and out.discount == 0.0 and out.next_obs["t"] == 101
+    # A truncation at step 0: r0 only, bootstrapping from s'_0 (final_observation) with d_0.
+    out = _window([1.0, 2.0, 4.0], [g, g, g], [True, False, False], g)
+    assert out.reward == 1.0 and out.discount == g and out.next_obs["t"] == 100
+    # n = 1 is the one-step transition itself.
+    out = _window([3.0], [0.0], [True], g)
+    assert out.reward == 3.0 and out.discount == 0.0 and out.next_obs["t"] == 100
 
 
 def test_polyak():
@@ -44,29 +99,27 @@ def test_epsilon_schedule():
     np.testing.assert_allclose([eps(0), eps(500), eps(1000), eps(10_000)], [1.0, 0.55, 0.1, 0.1], rtol=1e-6)
 
 
-def _transitions(start: int, n: int) -> replay.Transition:
+def _slots(start: int, n: int) -> dict:
     ids = jnp.arange(start, start + n)
-    return replay.Transition(
-        obs=jnp.broadcast_to((ids % 3).astype(jnp.int8)[:, None, None], (n, 5, 5)),
-        action=ids.astype(jnp.int32),
-        reward=ids.astype(jnp.float32),
-        next_obs=jnp.zeros((n, 5, 5), jnp.int8),
-        terminal=ids % 2 == 0,
-    )
+    return {
+        "obs": replay.pack(jnp.broadcast_to((ids % 3).astype(jnp.int8)[:, None, None], (n, 5, 5))),
+        "action": ids.astype(jnp.int32),
+        "reward": ids.astype(jnp.float32),
+    }
 
 
 def test_buffer_wraps_around():
-    buf = replay.init(10, 5)
-    buf = replay.add(buf, _transitions(0, 4))
+    buf = replay.init(10, jax.tree_util.tree_map(lambda x: x[0], _slots(0, 1)))
+    buf = replay.add(buf, _slots(0, 4))
     assert int(buf.size) == 4 and int(buf.pointer) == 4
-    buf = replay.add(buf, _transitions(4, 4))
-    buf = replay.add(buf, _transitions(8, 4))  # ids 8, 9 fill the end; 10, 11 overwrite slots 0, 1
+    buf = replay.add(buf, _slots(4, 4))
+    buf = replay.add(buf, _slots(8, 4))  # ids 8, 9 fill the end; 10, 11 overwrite slots 0, 1
     assert int(buf.size) == 10 and int(buf.pointer) == 2
-    np.testing.assert_array_equal(buf.data.action, [10, 11, 2, 3, 4, 5, 6, 7, 8, 9])
-    stored = replay.unpack(buf.data.obs)
+    np.testing.assert_array_equal(buf.data["action"], [10, 11, 2, 3, 4, 5, 6, 7, 8, 9])
+    stored = replay.unpack(buf.data["obs"])
     np.testing.assert_array_equal(stored[:, 0, 0], np.array([10, 11, 2, 3, 4, 5, 6, 7, 8, 9]) % 3)
     with pytest.raises(ValueError, match="does not fit"):
-        replay.add(buf, _transitions(0, 11))
+        replay.add(buf, _slots(0, 11))
 
 
 @pytest.mark.parametrize("window", [2, 3, 5, 45])
@@ -79,12 +132,21 @@ def test_pack_unpack_round_trip(window):
     np.testing.assert_array_equal(replay.pack(jnp.array([[1, 2], [0, 3]], jnp.int8)), [201])
 
 
+def test_mask_bits_round_trip():
+    mask = jax.random.bernoulli(jax.random.key(3), 0.4, (50, 25))
+    bits = replay.pack_mask(mask)
+    assert bits.dtype == jnp.uint32
+    np.testing.assert_array_equal(replay.unpack_mask(bits, 25), mask)
+    assert int(replay.pack_mask(jnp.array([True, False, True]))) == 5
+    assert int(replay.pack_mask(jnp.ones(25, bool))) == 2**25 - 1
+
+
 def test_buffer_samples_only_written_slots():
-    buf = replay.add(replay.init(64, 5), _transitions(100, 7))
+    buf = replay.add(replay.init(64, jax.tree_util.tree_map(lambda x: x[0], _slots(0, 1))), _slots(100, 7))
     batch = replay.sample(buf, jax.random.key(0), 2000)
-    seen = set(np.asarray(batch.action).tolist())
+    seen = set(np.asarray(batch["action"]).tolist())
     assert seen == set(range(100, 107))  # every written one, nothing else (slots 7.. are zeros)
-    np.testing.assert_array_equal(batch.reward, np.asarray(batch.action, np.float32))
+    np.testing.assert_array_equal(batch["reward"], np.asarray(batch["action"], np.float32))
 
 
 def test_network_shapes_and_implementations_agree():
@@ -165,7 +227,7 @@ def test_iterations_learn_and_count(tiny_run):
     assert not np.allclose(dense(s2.target_params), dense(s0.params))
     assert int(s2.buffer.size) == 48 and int(s2.buffer.pointer) == 48
     # The stored observations are the env's own (the first 8 slots are the reset observations).
-    np.testing.assert_array_equal(replay.unpack(s2.buffer.data.obs[:8]), s0.obs)
+    np.testing.assert_array_equal(s2.buffer.data.obs["codes"][:8], s0.obs["codes"])
 
 
 def test_run_does_not_retrace(tiny_run):

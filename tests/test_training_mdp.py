@@ -1,0 +1,327 @@
+"""The trainer's contract, slot by slot: what the replay holds after a plain move, a dead end, a
+truncation and a new maze (in the paper's MDP and with the relocation charged), the n-step
+returns built from consecutive one-step transitions, the loss's wiring (online argmax, target
+value), the target schedule, the paper config's options, and a short masked run that learns."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from mars_jax import config as config_lib
+from mars_jax import dqn, maps, observations, replay
+
+N, STEPS = 8, 10
+TINY = dict(
+    size=45,
+    num_envs=N,
+    total_steps=N * STEPS,
+    maze_bank=8,
+    buffer_size=N * STEPS,
+    learning_starts=10**6,  # no learning: the actions are the random ones below
+    batch_size=8,
+    max_rounds=4,  # truncations within the run
+    coverage=0.9,
+    stagger=False,
+    epsilon_start=1.0,
+    epsilon_end=1.0,
+    explore_feasible=1.0,  # random feasible clusters: dead ends are frequent
+    observation="features",
+    q_network="cluster",
+    cluster_width=8,
+    cluster_layers=1,
+    gamma=0.9,
+)
+
+
+def _replay_env(cfg, s0, actions):
+    """Step the env by hand with the run's actions from its initial state: per step the obs
+    before the step, reward, info and the state after."""
+    env = dqn.make_env(cfg)
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    state, out = s0.env_state, []
+    for t in range(actions.shape[0]):
+        obs = jax.vmap(env.observe)(state)[:, 0]
+        _, state, reward, _, info = step(
+            jax.random.split(jax.random.key(0), N), state, actions[t], s0.env_params
+        )
+        out.append((obs, reward, info, state))
+    return out
+
+
+def two_corridors():
+    """45x45: corridors on rows 22 and 40 joined by column 43, and a map that knows row 22 up
+    to column 30 with its side walls, so its only frontier cell, (22, 30), is 18 cells from an
+    agent at (22, 12): inside the window, but every move west of it ends in a dead end."""
+    truth = np.full((45, 45), maps.WALL, np.int8)
+    truth[22, 1:44] = truth[40, 1:44] = maps.FREE
+    truth[22:41, 43] = maps.FREE
+    known = np.full((45, 45), maps.UNKNOWN, np.int8)
+    known[21, 0:32] = known[23, 0:32] = maps.WALL
+    known[22, 0] = maps.WALL
+    known[22, 1:31] = maps.FREE
+    return truth, known
+
+
+def start_in_corridors(cfg, key):
+    """The run's initial state with every env (and every new maze) in ``two_corridors``, the
+    agents at (22, 3), where the frontier is off the window: every decision there is at a dead
+    end, and the first move (whatever it is) ends in one."""
+    env = dqn.make_env(cfg)
+    truth, known = two_corridors()
+    s0 = jax.jit(dqn.make_init(cfg))(key)
+    params = s0.env_params.replace(maze_bank=jnp.asarray(np.stack([truth] * 4)))
+
+    def one(k):
+        s = env.new_maze(k, params, jnp.asarray(truth), jnp.array([[22, 3]], jnp.int32))
+        agents = s.agents.replace(map=jnp.maximum(s.agents.map, jnp.asarray(known)[None]))
+        return env.with_plan(s.replace(agents=agents, swarm_map=jnp.maximum(s.swarm_map, jnp.asarray(known))))
+
+    state = jax.vmap(one)(jax.random.split(key, N))
+    obs = dqn._compact(cfg, jax.vmap(env.observe)(state)[:, 0])
+    return s0.replace(env_state=state, env_params=params, obs=obs)
+
+
+@pytest.fixture(scope="module", params=[False, True], ids=["paper-episodes", "charged"])
+def collected(request):
+    cfg = dqn.DQNConfig(**TINY, charge_relocation=request.param)
+    s0 = start_in_corridors(cfg, jax.random.key(1))
+    assert bool(s0.env_state.plan.dead_end.all())
+    s1, _ = jax.jit(dqn.make_run(cfg, STEPS))(s0)
+    data = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(STEPS, N, *x.shape[1:]), s1.buffer.data)
+    return cfg, s0, data, _replay_env(cfg, s0, jnp.asarray(data.action))
+
+
+def test_every_slot_holds_its_transition(collected):
+    cfg, s0, data, steps = collected
+    bound = dqn.make_env(cfg).cfg.path_bound
+    compact = lambda o: np.asarray(observations.compact(cfg.observation, o, bound)["features"])  # noqa: E731
+    seen = {"dead_end": 0, "truncated": 0, "maze_done": 0}
+    for t, (obs, reward, info, _) in enumerate(steps):
+        np.testing.assert_array_equal(data.obs["features"][t], compact(obs), err_msg=f"t={t}")
+        np.testing.assert_array_equal(data.reward[t], np.asarray(reward))
+        terminated = np.asarray(info["terminated"])
+        np.testing.assert_allclose(data.discount[t], 0.9 * (1.0 - terminated), rtol=1e-6)
+        np.testing.assert_array_equal(data.next_obs["features"][t], compact(info["final_observation"]))
+        assert (data.next_mask[t] == 2**25 - 1).all() and (data.mask[t] == 2**25 - 1).all()  # unmasked
+        for name in seen:
+            seen[name] += int(np.asarray(info[name]).sum())
+    assert all(v > 0 for v in seen.values()), seen  # each case was exercised
+
+
+def test_dead_ends_truncations_and_new_mazes(collected):
+    cfg, s0, data, steps = collected
+    for t, (_, _, info, after) in enumerate(steps):
+        dead, trunc, done = (np.asarray(info[k]) for k in ("dead_end", "truncated", "maze_done"))
+        relocation = np.asarray(info["relocation_reward"])
+        nxt = np.asarray(steps[t + 1][0]) if t + 1 < len(steps) else None
+        for e in range(N):
+            if trunc[e]:  # a time limit bootstraps from the old maze's last state
+                assert data.discount[t, e] == np.float32(0.9) and np.asarray(after.round[e]) == 0
+            if dead[e] and not cfg.charge_relocation:  # the paper's local episode ends there
+                assert data.discount[t, e] == 0.0 and bool(info["terminated"][e])
+            if dead[e] and cfg.charge_relocation:  # the walk is charged and the maze goes on
+                base = float(info["new_squares"][e] - info["steps"][e])
+                assert float(data.reward[t, e]) == base + relocation[e]
+                if not done[e]:
+                    assert data.discount[t, e] == np.float32(0.9)
+                    if nxt is not None:  # s' is the next decision's observation
+                        np.testing.assert_array_equal(
+                            data.next_obs["features"][t, e], nxt[e].astype(np.float16)
+                        )
+            if done[e]:  # a new maze: round 0, zeroed counters, a bank maze, the plan of its start
+                assert int(after.round[e]) == 0 and int(after.metrics.decisions[e, 0]) == 0
+                assert float(after.metrics.reward[e, 0]) == 0.0 and int(after.metrics.steps[e, 0]) == 0
+                bank = np.asarray(s0.env_params.maze_bank)
+                assert (bank == np.asarray(after.truth[e])).all(axis=(1, 2)).any()
+                if nxt is not None and trunc[e]:  # s' is the old maze's, not the new one's first
+                    assert not np.array_equal(data.next_obs["features"][t, e], nxt[e].astype(np.float16))
+
+
+def test_n_step_slots_are_built_from_the_one_step_ones():
+    """With the same seed and no learning the actions are the same, so the 3-step run's slot at
+    time t equals n_step_transition of the 1-step run's slots t, t+1, t+2 (ended episodes
+    included)."""
+    one_cfg = dqn.DQNConfig(**{**TINY, "max_rounds": 3}, charge_relocation=True)
+    three_cfg = dataclasses.replace(one_cfg, n_step=3)
+    runs = {}
+    for cfg in (one_cfg, three_cfg):
+        s1, _ = jax.jit(dqn.make_train(cfg))(jax.random.key(2))
+        runs[cfg.n_step] = s1
+    one = jax.tree_util.tree_map(lambda x: x.reshape(STEPS, N, *x.shape[1:]), runs[1].buffer.data)
+    steps = _replay_env(one_cfg, jax.jit(dqn.make_init(one_cfg))(jax.random.key(2)), one.action)
+    assert bool(jnp.any(jnp.stack([s[2]["maze_done"] for s in steps])))
+    ends = jnp.stack([s[2]["terminated"] | s[2]["truncated"] for s in steps])  # [STEPS, N]
+    three = runs[3].buffer.data
+    assert int(runs[3].buffer.size) == (STEPS - 2) * N  # the first two steps only fill the window
+    for t in range(STEPS - 2):
+        window = jax.tree_util.tree_map(lambda x, t=t: jnp.swapaxes(x[t : t + 3], 0, 1), one)
+        expected = dqn.n_step_transition(window, ends[t : t + 3].T, one_cfg.gamma)
+        got = jax.tree_util.tree_map(lambda x, t=t: x[t * N : (t + 1) * N], three)
+        for a, b in zip(jax.tree_util.tree_leaves(expected), jax.tree_util.tree_leaves(got), strict=True):
+            np.testing.assert_allclose(np.asarray(a, np.float64), np.asarray(b, np.float64), rtol=1e-6)
+    d = np.asarray(three.discount)
+    assert np.isclose(d, 0.9**3).any() and (d == 0).any()  # full windows and ended episodes
+
+
+def _batch(cfg, key):
+    s1, _ = jax.jit(dqn.make_train(dataclasses.replace(cfg, learning_starts=10**6)))(key)
+    return jax.tree_util.tree_map(lambda x: x[:16], s1.buffer.data)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_loss_uses_online_argmax_and_target_value(masked):
+    cfg = dqn.DQNConfig(**{**TINY, "action_mask": masked, "explore_feasible": 0.0}, demo_weight=0.0)
+    batch = _batch(cfg, jax.random.key(3))
+    net = cfg.network()
+    shape = dqn.make_env(cfg).observation_shape
+    online, target = (net.init(jax.random.key(k), jnp.zeros((1, *shape))) for k in (10, 11))
+    loss, _ = jax.jit(dqn.make_loss(cfg))(online, target, batch, 0.0)
+
+    def by_hand(argmax_params, value_params):
+        expand = lambda o: observations.expand(cfg.observation, o, 96)  # noqa: E731
+        q = net.apply(online, expand(batch.obs))
+        nxt = expand(batch.next_obs)
+        qa, qv = net.apply(argmax_params, nxt), net.apply(value_params, nxt)
+        if masked:
+            qa = jnp.where(replay.unpack_mask(batch.next_mask, 25), qa, -jnp.inf)
+        best = jnp.argmax(qa, -1)
+        y = cfg.reward_scale * batch.reward + batch.discount * qv[jnp.arange(16), best]
+        return float(optax.huber_loss(q[jnp.arange(16), batch.action], y).mean())
+
+    assert float(loss) == pytest.approx(by_hand(online, target), rel=1e-5)
+    assert float(loss) != pytest.approx(by_hand(target, online), rel=1e-3)  # swapped: caught
+    assert float(loss) != pytest.approx(by_hand(target, target), rel=1e-3)  # plain DQN: caught
+
+
+def test_target_schedule_hard_and_soft():
+    """The target equals online right after every multiple of target_period (tau 1), moves by
+    tau (0.1) then, and is unchanged in between."""
+    for tau in (1.0, 0.1):
+        cfg = dqn.DQNConfig(
+            **{**TINY, "learning_starts": N, "explore_feasible": 0.0},
+            grad_steps_per_iter=1,
+            target_period=3,
+            tau=tau,
+        )
+        state = jax.jit(dqn.make_init(cfg))(jax.random.key(4))
+        iteration = jax.jit(dqn.make_iteration(cfg))
+        before = state
+        for _ in range(8):
+            state, _ = iteration(before)
+            k = int(state.grad_steps)
+            if k == int(before.grad_steps):
+                continue
+            if k % 3 == 0:
+                expected = jax.tree_util.tree_map(
+                    lambda o, t, tau=tau: tau * o + (1 - tau) * t, state.params, before.target_params
+                )
+                for a, b in zip(
+                    jax.tree_util.tree_leaves(state.target_params), jax.tree_util.tree_leaves(expected)
+                ):
+                    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+            else:
+                for a, b in zip(
+                    jax.tree_util.tree_leaves(state.target_params),
+                    jax.tree_util.tree_leaves(before.target_params),
+                ):
+                    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            before = state
+        assert int(state.grad_steps) >= 6
+
+
+def test_paper_config_keeps_the_papers_problem():
+    """configs/paper.yaml: the map observation, no mask, -10 for infeasible picks, plain Double
+    DQN with one-step returns, gamma 1, tau 1, Table I's rates, the paper's CNN width."""
+    cfg = config_lib.build(config_lib.load_yaml("configs/paper.yaml"))
+    assert (cfg.observation, cfg.action_mask, cfg.charge_relocation, cfg.n_step) == ("map", False, False, 1)
+    assert (cfg.q_network, cfg.bootstrap, cfg.demo_weight, cfg.demo_weight_end) == ("cnn", "argmax", 0.0, 0.0)
+    assert (cfg.gamma, cfg.tau, cfg.learning_rate, cfg.idle_reward) == (1.0, 1.0, 1e-4, 0.0)
+    assert (cfg.size, cfg.env_steps_per_iter, cfg.features, cfg.explore_feasible) == (200, 5, (64, 64), 0.0)
+    assert dqn.make_env(cfg).default_params.infeasible_reward == -10.0
+
+
+def test_masked_feature_agent_learns_to_agree_with_greedy():
+    """A short masked, feature-observing run on 15x15 mazes: its argmax agrees with the greedy
+    planner far more often than the own-cluster base rate (the share of decisions where greedy
+    picks cluster 12), and more than at its start."""
+    cfg = dqn.DQNConfig(
+        size=15,
+        num_envs=32,
+        total_steps=32 * 150,
+        maze_bank=32,
+        buffer_size=4096,
+        learning_starts=256,
+        batch_size=64,
+        grad_steps_per_iter=2,
+        learning_rate=1e-3,
+        target_period=25,
+        epsilon_start=0.5,
+        epsilon_end=0.05,
+        epsilon_decay_steps=32 * 60,
+        observation="features",
+        action_mask=True,
+        charge_relocation=True,
+        n_step=3,
+        gamma=0.99,
+        q_network="cluster",
+        cluster_width=16,
+        demo_weight=1.0,
+        demo_weight_end=1.0,
+        max_rounds=60,
+    )
+    _, metrics = jax.jit(dqn.make_train(cfg))(jax.random.key(0))
+    agree = np.asarray(metrics["agree"])
+    # The base rate along the greedy planner's own walks in the same MDP.
+    env = dqn.make_env(cfg)
+    s0 = jax.jit(dqn.make_init(cfg))(jax.random.key(0))
+
+    @jax.jit
+    def greedy_walk(state):
+        def body(state, _):
+            plan = state.plan
+            action = plan.greedy_action[:, 0]
+            _, state, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(jax.random.key(0), 32), state, action, s0.env_params
+            )
+            return state, (action == 12, ~plan.dead_end[:, 0])
+
+        return jax.lax.scan(body, state, None, 60)[1]
+
+    own, decided = (np.asarray(x) for x in greedy_walk(s0.env_state))
+    base = float(own[decided].mean())  # about 0.9 at 15x15: the nearest frontier is usually close
+    first, last = agree[:5].mean(), agree[-20:].mean()
+    assert last > first + 0.1, (first, last)
+    assert 1 - last < 0.6 * (1 - base), (last, base)  # most of the own-cluster policy's misses fixed
+
+
+def test_paper_mode_trains_as_before():
+    """The paper's options (map, no mask, one-step, -10, plain Double DQN) train bit for bit as
+    before the options were added: actions, losses and parameters of a tiny run recorded from
+    commit 7aa7f50 (the last one without them)."""
+    cfg = dqn.DQNConfig(
+        size=15, num_envs=4, total_steps=4 * 12, maze_bank=4, buffer_size=64, learning_starts=8,
+        batch_size=8, features=(2, 4), max_rounds=5, gamma=1.0, tau=1.0, target_period=3,
+        explore_feasible=0.0, epsilon_start=1.0, epsilon_end=0.0, epsilon_decay_steps=40, learning_rate=1e-3,
+    )  # fmt: skip
+    s, m = jax.jit(dqn.make_train(cfg))(jax.random.key(5))
+    actions = [
+        8, 2, 11, 5, 10, 16, 13, 1, 3, 14, 15, 17, 10, 18, 20, 15, 17, 14, 17, 20, 17, 17, 17, 17, 3, 17,
+        10, 6, 17, 19, 16, 17, 14, 0, 17, 17, 15, 6, 6, 10, 10, 6, 6, 10, 16, 12, 16, 10,
+    ]  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(s.buffer.data.action[:48]), actions)
+    assert float(jnp.sum(s.buffer.data.reward)) == -407.0
+    params = [-0.03181586414575577, 2.6555910110473633, -0.04667796939611435, 0.5695804953575134,
+              -0.026069898158311844, -33.23191833496094]  # fmt: skip
+    np.testing.assert_allclose(
+        [float(jnp.sum(x)) for x in jax.tree_util.tree_leaves(s.params)], params, rtol=1e-5
+    )
+    loss = [0.05817823484539986, 0.1340094953775406, 0.28641632199287415, 0.3570963740348816,
+            0.3790242373943329, 0.35493189096450806, 0.13299483060836792, 0.18040792644023895,
+            0.3080289363861084, 0.2472207248210907, 0.4206300377845764]  # fmt: skip
+    np.testing.assert_allclose(np.asarray(m["loss"])[1:], loss, rtol=1e-5)
