@@ -78,6 +78,11 @@ def build_parser() -> Parser:
     p.add_argument(
         "--render", type=int, default=0, metavar="N", help="PNG + GIF of N mazes per system and size"
     )
+    p.add_argument(
+        "--no-baselines",
+        action="store_true",
+        help="skip the single-agent policy baselines (own-cluster-1, random-1, untrained-1)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per system)")
     p.add_argument("--devices", type=int, help="devices to spread the episodes over (default: all JAX sees)")
     return p
@@ -126,12 +131,14 @@ def load_checkpoint(path: str):
         raise UsageError(f"--checkpoint: {e}") from None
 
 
-def plan(sizes: list[int], k: int, sweep: list[int]) -> list[tuple[int, str, int]]:
-    """(size, system, agents) in the order they run: the four systems, then the extra k of the
-    sweep (k = 1 is rl-1 and k = --agents is MARS-k: not run twice)."""
-    from mars_jax.evaluation import SYSTEMS
+def plan(sizes: list[int], k: int, sweep: list[int], baselines: bool = True) -> list[tuple[int, str, int]]:
+    """(size, system, agents) in the order they run: the four systems, the single-agent policy
+    baselines (unless ``baselines`` is False), then the extra k of the sweep (k = 1 is rl-1 and
+    k = --agents is MARS-k: not run twice)."""
+    from mars_jax.evaluation import BASELINES, SYSTEMS
 
-    tasks = [(s, name, k if name.endswith("-k") else 1) for s in sizes for name in SYSTEMS]
+    names = SYSTEMS + (BASELINES if baselines else ())
+    tasks = [(s, name, k if name.endswith("-k") else 1) for s in sizes for name in names]
     tasks += [(s, f"MARS-{j}", j) for s in sizes for j in sweep if j not in (1, k)]
     return tasks
 
@@ -236,7 +243,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
     if out.exists() and args.overwrite:
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    network, k = cfg.network(), args.agents
+    k = args.agents
     mesh = sharding.make_mesh(checked["devices"]) if checked["devices"] > 1 else None
     dev = jax.devices()[0]
     payload = {
@@ -250,7 +257,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         "k_sweep": {},
         "complete": False,
     }
-    tasks = plan(checked["sizes"], k, checked["sweep"])
+    tasks = plan(checked["sizes"], k, checked["sweep"], not args.no_baselines)
     bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress)
     start = time.perf_counter()
     try:
@@ -260,7 +267,10 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
             key = jax.random.fold_in(jax.random.key(args.seed), size)
             sweep_only = name.startswith("MARS-") and name != "MARS-k"
             system = "MARS-k" if sweep_only else name
-            env, policy = evaluation.paper_systems(size, agents, network, net_params)[system]
+            if system in evaluation.BASELINES:
+                env, policy = evaluation.baseline_systems(size, cfg)[system]
+            else:
+                env, policy = evaluation.paper_systems(size, agents, cfg, net_params)[system]
             metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, mesh)
             summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
             summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}

@@ -3,11 +3,12 @@ model selection, the shipped model's quality check and ``eval.py``'s Fig. 4 comp
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
-import flax.linen as nn
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
@@ -16,22 +17,46 @@ from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvConfig, EnvParams
 
 SYSTEMS = ("greedy-1", "rl-1", "greedy-k", "MARS-k")
+# Single-agent policy baselines beside rl-1: a constant choice, a random one, and the trained
+# architecture at its initialisation (what training added is the gap to rl-1).
+BASELINES = ("own-cluster-1", "random-1", "untrained-1")
+UNTRAINED_SEED = 12345  # the untrained network's initialisation (fixed, so every run compares alike)
 METRICS = ("reward", "steps", "makespan", "decisions", "coverage", "global_calls", "fallbacks", "rounds")
 
 
+def swarm_env(config: Any, size: int, k: int) -> SwarmEnv:
+    """Algorithm 1 with ``k`` agents at ``size``, observing what the model (``config``, a
+    ``dqn.DQNConfig``) was trained on."""
+    return SwarmEnv(EnvConfig(size=size, num_agents=k, observation=config.observation))
+
+
+def untrained_params(config: Any) -> Any:
+    """The model's architecture at its initialisation (``UNTRAINED_SEED``)."""
+    shape = ExplorationEnv(config.env_config()).observation_shape
+    return config.network().init(jax.random.key(UNTRAINED_SEED), jnp.zeros((1, *shape), jnp.float32))
+
+
 def paper_systems(
-    size: int, k: int, network: nn.Module, net_params: Any
+    size: int, k: int, config: Any, net_params: Any
 ) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
     """The paper's four systems at one size (Fig. 4): greedy-1, rl-1 (the trained local planner
-    with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with rendez-vous)."""
-    one = SwarmEnv(EnvConfig(size=size, num_agents=1))
-    many = SwarmEnv(EnvConfig(size=size, num_agents=k))
-    rl = policies.q_argmax(network, net_params)
+    of ``config`` with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with rendez-vous)."""
+    one, many = swarm_env(config, size, 1), swarm_env(config, size, k)
     return {
         "greedy-1": (one, policies.greedy_policy),
-        "rl-1": (one, rl),
+        "rl-1": (one, policies.trained(config, net_params, one)),
         "greedy-k": (many, policies.greedy_policy),
-        "MARS-k": (many, rl),
+        "MARS-k": (many, policies.trained(config, net_params, many)),
+    }
+
+
+def baseline_systems(size: int, config: Any) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
+    """``BASELINES`` at one size, one agent each, with Algorithm 1's fallbacks (as rl-1)."""
+    one = swarm_env(config, size, 1)
+    return {
+        "own-cluster-1": (one, policies.own_cluster),
+        "random-1": (one, policies.random_feasible(one)),
+        "untrained-1": (one, policies.trained(config, untrained_params(config), one)),
     }
 
 
@@ -88,7 +113,7 @@ def ratio(results: dict, num: str, den: str, metric: str) -> float | None:
 
 
 def single_agent_report(
-    network: nn.Module,
+    config: Any,
     net_params: Any,
     size: int,
     key: jax.Array,
@@ -96,27 +121,27 @@ def single_agent_report(
     params: EnvParams | None = None,
     infeasible_steps: int = 50,
 ) -> dict[str, float]:
-    """The trained model's quality numbers at one size: mean total reward of greedy-1, rl-1
-    (with Algorithm 1's fallbacks) and random-feasible-1 on the same unseen mazes, their ratios,
-    and the network's infeasible-action rate alone in the training MDP."""
+    """The trained model's (``config``, a ``dqn.DQNConfig``) quality numbers at one size: mean
+    total reward of greedy-1, rl-1 (with Algorithm 1's fallbacks) and the ``BASELINES`` on the
+    same unseen mazes, their ratios to greedy-1 (``"<system>/greedy reward"``), and the network's
+    infeasible-action rate alone in the training MDP."""
     params = params or EnvParams()
-    env = SwarmEnv(EnvConfig(size=size, num_agents=1, train=False))
-    systems = {
-        "greedy-1": (env, policies.greedy_policy),
-        "rl-1": (env, policies.q_argmax(network, net_params)),
-        "random-1": (env, policies.random_feasible(env)),
-    }
+    systems = {k: v for k, v in paper_systems(size, 1, config, net_params).items() if k.endswith("-1")}
+    systems.update(baseline_systems(size, config))
     k_mazes, k_train = jax.random.split(key)
     res = run_systems(systems, k_mazes, episodes, params)
     report = {
         f"{name}/{m}": float(np.mean(res[name][m])) for name in res for m in ("reward", "steps", "fallbacks")
     }
-    report["rl/greedy reward"] = report["rl-1/reward"] / report["greedy-1/reward"]
-    report["random/greedy reward"] = report["random-1/reward"] / report["greedy-1/reward"]
-    train_env = ExplorationEnv(EnvConfig(size=size, num_agents=1, train=True))
+    for name in res:
+        if name != "greedy-1":
+            report[f"{name}/greedy reward"] = report[f"{name}/reward"] / report["greedy-1/reward"]
+    report["rl/greedy reward"] = report["rl-1/greedy reward"]
+    report["random/greedy reward"] = report["random-1/greedy reward"]
+    train_env = ExplorationEnv(dataclasses.replace(config, size=size).env_config())
     rate = jax.jit(
         lambda k: policies.train_mode_infeasible_rate(
-            train_env, params, network, net_params, k, episodes, infeasible_steps
+            train_env, params, config.network(), net_params, k, episodes, infeasible_steps, config.action_mask
         )
     )(k_train)
     report["train-mode infeasible rate"] = float(rate)
@@ -150,9 +175,7 @@ def main(argv=None) -> int:
     rows = []
     for size in sizes:
         start = time.perf_counter()
-        rep = single_agent_report(
-            cfg.network(), net_params, size, jax.random.key(args.seed + size), args.episodes
-        )
+        rep = single_agent_report(cfg, net_params, size, jax.random.key(args.seed + size), args.episodes)
         rep = {"size": size, "episodes": args.episodes, **rep, "wall_s": time.perf_counter() - start}
         rows.append(rep)
         print(
@@ -172,22 +195,24 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-def make_validator(network: nn.Module, size: int, key: jax.Array, episodes: int, steps: int = 50):
+def make_validator(config: Any, key: jax.Array, episodes: int, steps: int = 50):
     """``validate(net_params) -> dict``: rl-1's mean reward on ``episodes`` fixed validation
-    mazes, its ratio to greedy-1's there (computed once), and the train-mode infeasible rate.
-    One compilation; used by ``train.py`` for model selection."""
+    mazes at ``config.size`` (``config``: a ``dqn.DQNConfig``), its ratio to greedy-1's there
+    (computed once), and the train-mode infeasible rate. One compilation; used by ``train.py``
+    for model selection."""
     params = EnvParams()
-    env = SwarmEnv(EnvConfig(size=size, num_agents=1, train=False))
-    train_env = ExplorationEnv(EnvConfig(size=size, num_agents=1, train=True))
+    env = swarm_env(config, config.size, 1)
+    train_env = ExplorationEnv(config.env_config())
+    network = config.network()
     k_mazes, k_train = jax.random.split(key)
     states = rollout.new_mazes(env, k_mazes, episodes, params)
     greedy = float(jax.jit(lambda s: rollout.rollout(env, s, params)["reward"].mean())(states))
 
     @jax.jit
     def scores(net_params):
-        rl = rollout.rollout(env, states, params, policies.q_argmax(network, net_params))["reward"].mean()
+        rl = rollout.rollout(env, states, params, policies.trained(config, net_params, env))["reward"].mean()
         rate = policies.train_mode_infeasible_rate(
-            train_env, params, network, net_params, k_train, episodes, steps
+            train_env, params, network, net_params, k_train, episodes, steps, config.action_mask
         )
         return rl, rate
 

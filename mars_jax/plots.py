@@ -112,16 +112,20 @@ def terminal_table(payload: dict) -> str:
         ("fallbacks", "fallbacks"),
         ("time_per_maze_s", "s / maze"),
         ("time_vs_greedy_1", "time / greedy-1"),
+        ("reward_vs_greedy_1", "reward / greedy-1"),
     ]
     lines = ["| L | system | " + " | ".join(h for _, h in cols) + " |", "|---|---|" + "---|" * len(cols)]
     for size, systems in payload["results"].items():
+        base = systems.get("greedy-1", {}).get("metrics", {}).get("reward", {}).get("mean")
         for name, res in systems.items():
             cells = []
             for key, _ in cols:
                 s = res["metrics"].get(key)
+                if key == "reward_vs_greedy_1" and base:
+                    s = {"mean": res["metrics"]["reward"]["mean"] / base}
                 if s is None:
                     cells.append("")
-                elif key in ("coverage", "time_vs_greedy_1", "time_per_maze_s"):
+                elif key in ("coverage", "time_vs_greedy_1", "time_per_maze_s", "reward_vs_greedy_1"):
                     cells.append(f"{s['mean']:.3g}")
                 else:
                     cells.append(f"{s['mean']:.1f} ± {s['ci95']:.1f}")

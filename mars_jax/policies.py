@@ -2,9 +2,12 @@
 train-mode checks of a trained network.
 
 - ``greedy`` (in ``rollout``): the greedy local planner, every agent.
-- ``q_argmax(network, params)``: the trained local planner (argmax of the Q-values); with
-  ``SwarmEnv`` the fallbacks of Algorithm 1 apply (rl-1, MARS-k).
-- ``random_feasible(env)``: a uniform choice among each agent's feasible clusters (a baseline).
+- ``q_argmax(network, params, env, masked)``: the trained local planner (argmax of the
+  Q-values, among the frontier clusters when ``masked``); with ``SwarmEnv`` the fallbacks of
+  Algorithm 1 apply (rl-1, MARS-k). ``trained(config, params, env)`` builds it from a run's
+  ``DQNConfig``.
+- Baselines: ``own_cluster`` (always cluster 12, the agent's own), ``random_feasible(env)`` (a
+  uniform choice among each agent's feasible clusters).
 """
 
 from __future__ import annotations
@@ -22,16 +25,47 @@ from mars_jax.types import EnvParams, EnvState
 
 Policy = Callable[[jax.Array, EnvState], jax.Array]
 
-__all__ = ["Policy", "greedy_policy", "q_argmax", "random_feasible", "train_mode_infeasible_rate"]
+__all__ = [
+    "Policy",
+    "greedy_policy",
+    "own_cluster",
+    "q_argmax",
+    "random_feasible",
+    "train_mode_infeasible_rate",
+    "trained",
+]
 
 
-def q_argmax(network: nn.Module, params: Any) -> Policy:
-    """Each agent takes the cluster of highest Q-value."""
+OWN_CLUSTER = 12  # with the default 5x5 clusters, the one that holds the agent
+
+
+def q_argmax(network: nn.Module, params: Any, env: SwarmEnv | None = None, masked: bool = False) -> Policy:
+    """Each agent takes the cluster of highest Q-value; with ``masked``, among the clusters
+    whose goal is a frontier cell (``env.frontier_mask``; ``GREEDY`` where there is none: a
+    dead end, which the global planner handles)."""
 
     def policy(obs: jax.Array, state: EnvState) -> jax.Array:
-        return jnp.argmax(network.apply(params, obs), axis=-1).astype(jnp.int32)
+        q = network.apply(params, obs)
+        if not masked:
+            return jnp.argmax(q, axis=-1).astype(jnp.int32)
+        mask = env.frontier_mask(state)
+        best = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1).astype(jnp.int32)
+        return jnp.where(mask.any(-1), best, GREEDY)
 
     return policy
+
+
+def trained(config: Any, params: Any, env: SwarmEnv) -> Policy:
+    """The trained local planner of a run (a ``dqn.DQNConfig``): its network, masked as it
+    was trained. ``env`` must observe what the network was trained on (``config.observation``)."""
+    if env.cfg.observation != config.observation:
+        raise ValueError(f"the env observes {env.cfg.observation!r}, the model {config.observation!r}")
+    return q_argmax(config.network(), params, env, config.action_mask)
+
+
+def own_cluster(obs: jax.Array, state: EnvState) -> jax.Array:
+    """Always the agent's own cluster (a constant baseline)."""
+    return jnp.full(state.agents.pos.shape[0], OWN_CLUSTER, jnp.int32)
 
 
 def random_feasible(env: SwarmEnv) -> Policy:
@@ -59,15 +93,21 @@ def train_mode_infeasible_rate(
     key: jax.Array,
     num_envs: int,
     num_steps: int,
+    masked: bool = False,
 ) -> jax.Array:
-    """float32: the fraction of the network's argmax actions that are infeasible when it acts
-    alone in the training MDP (no fallbacks) for ``num_steps`` steps in ``num_envs`` fresh mazes."""
+    """float32: the fraction of the network's argmax actions (among the frontier clusters when
+    ``masked``) that are infeasible when it acts alone in the training MDP (no fallbacks) for
+    ``num_steps`` steps in ``num_envs`` fresh mazes."""
     k_reset, k_steps = jax.random.split(key)
     obs, states = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, num_envs), params)
 
     def body(carry, k):
         obs, states = carry
-        action = jnp.argmax(network.apply(net_params, obs), axis=-1)
+        q = network.apply(net_params, obs)
+        if masked:
+            mask = states.plan.frontier[:, 0]
+            q = jnp.where(mask | ~mask.any(-1, keepdims=True), q, -jnp.inf)
+        action = jnp.argmax(q, axis=-1)
         obs, states, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k, num_envs), states, action, params
         )

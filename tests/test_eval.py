@@ -39,7 +39,7 @@ def test_run_writes_results_figures_and_renders(small_run):
     payload = json.loads((out / "results.json").read_text())
     assert payload["complete"] and list(payload["results"]) == ["15"]
     systems = payload["results"]["15"]
-    assert list(systems) == ["greedy-1", "rl-1", "greedy-k", "MARS-k"]
+    assert list(systems) == ["greedy-1", "rl-1", "greedy-k", "MARS-k", *evaluation.BASELINES]
     for res in systems.values():
         for metric in (*evaluation.METRICS, "time_per_maze_s", "time_vs_greedy_1"):
             assert np.isfinite(res["metrics"][metric]["mean"]), metric
@@ -48,7 +48,7 @@ def test_run_writes_results_figures_and_renders(small_run):
     for name in ("fig4a_reward.png", "fig4b_time.png", "fig4c_agents.png"):
         assert Image.open(out / name).format == "PNG"
     rows = (out / "results.csv").read_text().splitlines()
-    assert rows[0] == "size,system,agents,metric,mean,ci95" and len(rows) == 1 + 4 * 10
+    assert rows[0] == "size,system,agents,metric,mean,ci95" and len(rows) == 1 + 7 * 10
     assert "MARS-1 / greedy-1 reward" in (out / "claims.md").read_text()
     for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1"):
         gif = Image.open(out / "render" / f"L15_{name}_0.gif")
