@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import shlex
 import signal
@@ -194,8 +195,19 @@ def check_finite(metrics: dict, first_iteration: int) -> None:
             raise FloatingPointError(f"{name} became NaN or infinite at iteration {it}; training stopped")
 
 
+def cpu_name() -> str:
+    """The CPU's model name (/proc/cpuinfo), else what ``platform`` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def plot_learning_curve(run_dir: Path) -> Path | None:
-    """learning_curve.png from metrics.jsonl: maze return, infeasible rate, loss, epsilon."""
+    """learning_curve.png from metrics.jsonl: return, masks, agreement with greedy, validation, loss, Q."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -207,26 +219,26 @@ def plot_learning_curve(run_dir: Path) -> Path | None:
         return None
     x = np.array([r["env_steps"] for r in rows]) / 1e6
     get = lambda k: np.array([np.nan if r.get(k) is None else r[k] for r in rows], float)
-    fig, axes = plt.subplots(2, 3, figsize=(14, 6.5), sharex=True)
+    fig, axes = plt.subplots(2, 4, figsize=(18, 6.5), sharex=True)
     panels = [
         ("maze_return", "return per maze (Eq. 1, with global moves)"),
         ("infeasible", "infeasible (solid) and idle (dotted) action rate"),
+        ("agree", "argmax agrees with the greedy planner"),
         ("val_ratio", "validation: rl-1 / greedy-1 reward"),
-        ("loss", "Huber loss"),
+        ("loss", "loss (solid), margin loss (dotted)"),
         ("maze_coverage", "coverage when a maze ends"),
         ("q", "mean Q of the taken actions (scaled)"),
+        ("epsilon", "epsilon"),
     ]
     for ax, (key, title) in zip(axes.flat, panels, strict=True):
         y = get(key)
         keep = ~np.isnan(y)
         ax.plot(x[keep], y[keep], "o-" if key == "val_ratio" else "-", lw=1.2, ms=3)
-        if key == "infeasible":
-            ax.plot(x, get("idle"), color="tab:blue", lw=1.0, ls=":")
+        if key in ("infeasible", "loss"):
+            other = get("idle" if key == "infeasible" else "demo_loss")
+            ax.plot(x[~np.isnan(other)], other[~np.isnan(other)], color="tab:blue", lw=1.0, ls=":")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
-    ax2 = axes[0, 1].twinx()
-    ax2.plot(x, get("epsilon"), color="tab:gray", lw=0.8, ls="--")
-    ax2.set_ylabel("epsilon (dashed)", fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("env steps (millions)")
     fig.suptitle(f"mars_jax Double DQN: {run_dir.name}", fontsize=11)
@@ -300,7 +312,7 @@ def train(args) -> int:
         return {
             "command": "python train.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
             "wall_s": round(wall, 1),
-            "machine": f"{platform.processor() or platform.machine()}, {jax.devices()[0].platform}",
+            "machine": f"{cpu_name()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
             "jax": jax.__version__,
             "date": time.strftime("%Y-%m-%d"),
             "env_steps": int(state.env_steps),

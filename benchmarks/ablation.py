@@ -2,6 +2,7 @@
 
     python benchmarks/ablation.py run --budget 500000 --seeds 0,1,2       # every variant below
     python benchmarks/ablation.py run --only default,no-demo --seeds 0     # some of them
+    python benchmarks/ablation.py run --only default:0+1,map --seeds 0     # per-variant seeds
     python benchmarks/ablation.py seeds runs/default-L50-s0 runs/default-L50-s1 runs/default-L50-s2
 
 ``run``: each variant departs from ``configs/default.yaml`` in one lever; every variant trains
@@ -188,7 +189,21 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
-    names = [x for x in args.only.split(",") if x] or list(VARIANTS)
+    # "name" takes --seeds; "name:0+1" its own seeds (e.g. more seeds of the default as a noise floor)
+    names, variant_seeds = [], {}
+    for item in (x for x in args.only.split(",") if x):
+        name, _, own = item.partition(":")
+        names.append(name)
+        if own:
+            try:
+                variant_seeds[name] = [int(x) for x in own.split("+")]
+            except ValueError:
+                print(
+                    f"ablation.py: error: bad seeds in --only item {item!r} (e.g. default:0+1)",
+                    file=sys.stderr,
+                )
+                return 2
+    names = names or list(VARIANTS)
     unknown = [x for x in names if x not in VARIANTS]
     if unknown or not seeds or args.budget < 1:
         what = (
@@ -201,7 +216,7 @@ def main(argv=None) -> int:
     results: dict[str, list[dict]] = {}
     for name in names:
         results[name] = []
-        for seed in seeds:
+        for seed in variant_seeds.get(name, seeds):
             run_dir = Path(args.runs) / f"{name}-s{seed}"
             if not (run_dir / "eval.json").is_file():
                 print(f"== {name} seed {seed}: {run_dir}", flush=True)
@@ -216,7 +231,8 @@ def main(argv=None) -> int:
                     return rc
             results[name].append(read_run(run_dir))
     labels = {k: v[0] for k, v in VARIANTS.items()}
-    title = f"ablation: {args.budget:,} env steps, seeds {args.seeds}, 50x50"
+    n_default = len(results.get("default", []))
+    title = f"ablation: {args.budget:,} env steps, seeds {args.seeds} (default: {n_default}), 50x50"
     write(Path(args.out), "ablation", results, labels, title)
     return 0
 

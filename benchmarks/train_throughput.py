@@ -8,9 +8,12 @@ Timed (median of repeats after a warm-up call, compilation excluded):
 - "collect": one batched env step with epsilon-greedy acting (network forward on num_envs
   observations + ``ExplorationEnv.step``), i.e. an iteration with no gradient step;
 - "learn": one gradient step (Double DQN loss: forward on s, forward on s' with the online and
-  target nets, backward), from the config's batch size;
-- the network alone: forward at num_envs, gradient at the batch size, for each implementation
-  (im2col + matmul vs XLA's convolution) and dtype, with FLOP rates from XLA's cost analysis.
+  target nets, backward), from the config's batch size (an iteration with 8 gradient steps
+  less a collect-only one, over 8);
+- the Q-networks side by side (the paper's CNN at two widths, the cluster-aligned network on a
+  map and on features): forward at num_envs, gradient at the batch size;
+- the paper's CNN alone, for each implementation (im2col + matmul vs XLA's convolution) and
+  dtype, with FLOP rates from XLA's cost analysis.
 JSON to benchmarks/results/train_throughput.json.
 """
 
@@ -86,10 +89,48 @@ def network_rows(cfg: dqn.DQNConfig, num_envs: int, peak: float, repeats: int) -
     return rows
 
 
+NETWORKS = (
+    ("paper CNN (16, 32), map", {"q_network": "cnn", "observation": "map", "features": (16, 32)}),
+    ("paper CNN (64, 64), map", {"q_network": "cnn", "observation": "map", "features": (64, 64)}),
+    ("cluster, map", {"q_network": "cluster", "observation": "map"}),
+    ("cluster, features", {"q_network": "cluster", "observation": "features"}),
+)
+
+
+def network_comparison(cfg: dqn.DQNConfig, num_envs: int, repeats: int) -> list[dict]:
+    """The Q-networks side by side (float32): forward at ``num_envs`` observations of their kind
+    and one gradient at the config's batch size."""
+    rows = []
+    for label, overrides in NETWORKS:
+        c = dataclasses.replace(cfg, **overrides)
+        net = c.network()
+        shape = dqn.make_env(c).observation_shape
+        obs = jax.random.uniform(jax.random.key(1), (max(num_envs, c.batch_size), *shape))
+        if c.observation == "map":
+            codes = jax.random.randint(jax.random.key(1), obs.shape[:3], 0, 3).astype(jnp.int8)
+            obs = networks.encode(codes)
+        params = net.init(jax.random.key(0), obs[:1])
+        fwd = jax.jit(lambda p, o, net=net: net.apply(p, o))
+        grad = jax.jit(lambda p, o, net=net: jax.grad(lambda p: net.apply(p, o).mean())(p))
+        t_fwd = time_jax(fwd, params, obs[:num_envs], repeats=repeats)
+        t_grad = time_jax(grad, params, obs[: c.batch_size], repeats=repeats)
+        rows.append(dict(network=label, forward_ms=t_fwd * 1e3, grad_ms=t_grad * 1e3))
+        print(
+            f"  {label:26s} forward[{num_envs}] {t_fwd * 1e3:7.1f} ms  "
+            f"grad[{c.batch_size}] {t_grad * 1e3:7.1f} ms"
+        )
+    base = rows[0]
+    for r in rows:
+        r["forward_speedup"] = base["forward_ms"] / r["forward_ms"]
+        r["grad_speedup"] = base["grad_ms"] / r["grad_ms"]
+    return rows
+
+
 def trainer_row(cfg: dqn.DQNConfig, repeats: int) -> dict:
-    """Time one collect-only iteration and one learn-only iteration of the real trainer."""
+    """Time a collect-only iteration of the real trainer and one with 8 gradient steps; a
+    gradient step costs an eighth of the difference (8 steps keep it above the timing noise)."""
     collect_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=0)
-    learn_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=1, learning_starts=0)
+    learn_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=8, learning_starts=0)
     state = jax.jit(dqn.make_init(collect_cfg))(jax.random.key(0))
     collect = jax.jit(dqn.make_iteration(collect_cfg))
     for _ in range(3):  # a few steps into the mazes
@@ -97,7 +138,7 @@ def trainer_row(cfg: dqn.DQNConfig, repeats: int) -> dict:
     t_collect = time_jax(collect, state, repeats=repeats)
     full = jax.jit(dqn.make_iteration(learn_cfg))
     t_full = time_jax(full, state, repeats=repeats)
-    t_learn = max(t_full - t_collect, 1e-9)
+    t_learn = max(t_full - t_collect, 1e-9) / 8
     return dict(
         num_envs=cfg.num_envs,
         size=cfg.size,
@@ -149,7 +190,12 @@ def main(argv=None) -> int:
             flush=True,
         )
     if not args.skip_network:
-        payload["network"] = network_rows(base, 512 if 512 in nums else nums[0], peak, args.repeats)
+        n_fwd = 512 if 512 in nums else nums[0]
+        payload["networks"] = network_comparison(base, n_fwd, args.repeats)
+        write_json(args.out, payload)
+        payload["network"] = network_rows(
+            dataclasses.replace(base, q_network="cnn", observation="map"), n_fwd, peak, args.repeats
+        )
         write_json(args.out, payload)
     print()
     print(
@@ -164,6 +210,19 @@ def main(argv=None) -> int:
         )
     )
     if not args.skip_network:
+        print()
+        print(
+            markdown_table(
+                payload["networks"],
+                [
+                    ("network", "network"),
+                    ("forward_ms", "forward ms"),
+                    ("forward_speedup", "x (16, 32) CNN"),
+                    ("grad_ms", "grad ms"),
+                    ("grad_speedup", "x (16, 32) CNN"),
+                ],
+            )
+        )
         print()
         print(
             markdown_table(

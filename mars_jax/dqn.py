@@ -6,13 +6,17 @@ host loop of ``train.py`` uses the same pieces in chunks: ``make_init(config)`` 
 ``make_run(config, num_iterations)``.
 
 One iteration: ``env_steps_per_iter`` batched env steps (``num_envs`` transitions each, epsilon-
-greedy on the online network) into the replay buffer, then ``grad_steps_per_iter`` gradient steps
-(once the buffer holds ``learning_starts`` transitions) on the Double DQN target
+greedy on the online network, among the frontier clusters with ``action_mask``) into the replay
+buffer (``n_step`` transitions folded into one: ``n_step_transition``), then
+``grad_steps_per_iter`` gradient steps (once the buffer holds ``learning_starts`` transitions)
+on the Double DQN target
 
-    y = reward_scale * r + gamma * (1 - terminal) * Q_target(s', argmax_a Q_online(s', a))
+    y = reward_scale * R + gamma^m (1 - terminal) * Q_target(s', argmax_{a in mask} Q_online(s', a))
 
-with the Huber loss and Adam; every ``target_period`` gradient steps the target moves to
-``tau * online + (1 - tau) * target`` (``optax.incremental_update``).
+(R the m-step return, m <= n_step) with the Huber loss, plus ``demo_weight`` times DQfD's
+large-margin loss toward the greedy planner's cluster, and Adam; every ``target_period``
+gradient steps the target moves to ``tau * online + (1 - tau) * target``
+(``optax.incremental_update``). The loss is ``make_loss(config)``.
 """
 
 from __future__ import annotations
@@ -60,7 +64,10 @@ class DQNConfig:
     in the replay; a state with an empty mask, a dead end, is worth 0 as a bootstrap);
     ``charge_relocation`` (``EnvParams.charge_relocation``); ``n_step``: n-step returns
     (gamma^k-discounted rewards up to n transitions or the episode's end, then the Double DQN
-    bootstrap); ``q_network``: ``"cnn"`` (the paper's) or ``"cluster"``; ``demo_weight`` ->
+    bootstrap); ``bootstrap``: ``"argmax"`` (Double DQN) or ``"greedy"`` (the target takes the
+    greedy planner's cluster at s': the Q-function of the greedy planner, whose argmax is one
+    step of policy improvement over it); ``q_network``: ``"cnn"`` (the paper's) or
+    ``"cluster"``; ``demo_weight`` ->
     ``demo_weight_end`` (linear over ``demo_decay_steps`` transitions): the weight of DQfD's
     large-margin loss ``max_a [Q(s, a) + demo_margin * (a != a_E)] - Q(s, a_E)`` toward the
     greedy local planner's cluster a_E at every sampled state (0: none).

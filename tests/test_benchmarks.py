@@ -83,3 +83,54 @@ def test_memory_benchmark_writes_json(tmp_path, capsys):
     assert 4 * 225 + plan <= rows[0]["env_state_kb_per_env"] * 1024 < 4 * 225 + plan + 512
     assert all(r["peak_mb"] >= r["arguments_mb"] > 0 for r in rows)
     assert memory.main(["--cases", "train:4:3", "--out", str(tmp_path / "x.json")]) == 2
+
+
+def _fake_run(run_dir, vals, test, own):
+    run_dir.mkdir(parents=True)
+    rows = [{"iteration": i, "env_steps": 512 * i, "agree": 0.9, "val_ratio": v} for i, v in vals]
+    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    report = {
+        "rl-1/greedy reward": test,
+        "own-cluster-1/greedy reward": own,
+        "untrained-1/greedy reward": -6.0,
+    }
+    (run_dir / "eval.json").write_text(json.dumps(report))
+    (run_dir / "model").mkdir()
+    (run_dir / "model" / "model.json").write_text(json.dumps({"run": {"wall_s": 600.0}}))
+
+
+def test_ablation_summary_and_commands(tmp_path, capsys):
+    from benchmarks import ablation
+
+    _fake_run(tmp_path / "a", [(10, 0.8), (20, 0.95), (30, 0.93)], 0.96, 0.75)
+    _fake_run(tmp_path / "b", [(10, 0.7), (20, 0.9), (30, 0.92)], 0.94, 0.73)
+    out = tmp_path / "out"
+    assert ablation.main(["seeds", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out)]) == 0
+    runs = json.loads((out / "seeds.json").read_text())["default"]
+    assert [r["best_val"] for r in runs] == [0.95, 0.92] and [r["last_val"] for r in runs] == [0.93, 0.92]
+    table = (out / "seeds.md").read_text()
+    # mean, sample standard deviation and range of the test ratio; last - best averaged: -0.010
+    assert "| 2 | 0.950 ± 0.014 (0.940-0.960) |" in table and "| -0.010 |" in table
+    assert (out / "seeds_curves.png").stat().st_size > 0
+    # A run's command: the default config, the budget, schedules scaled to it, the variant's keys.
+    cmd = ablation.train_command(tmp_path / "c", 3, 240_000, {"n_step": 1, "action_mask": False})
+    assert cmd[cmd.index("--seed") + 1] == "3" and cmd[cmd.index("--total-steps") + 1] == "240000"
+    assert "epsilon_decay_steps=80000" in cmd and "n_step=1" in cmd and "action_mask=false" in cmd
+    assert "--overwrite" in cmd
+    assert ablation.main(["run", "--only", "nope", "--out", str(out)]) == 2
+    assert "unknown variant 'nope'" in capsys.readouterr().err
+    assert ablation.main(["run", "--only", "default:0+x", "--out", str(out)]) == 2
+    assert "bad seeds in --only item 'default:0+x'" in capsys.readouterr().err
+    # Finished runs are reused (no training); a variant may name its own seeds.
+    runs_dir = tmp_path / "runs"
+    for name, (best, test) in {
+        "default-s0": (0.95, 0.96),
+        "default-s1": (0.92, 0.94),
+        "map-s0": (0.8, 0.79),
+    }.items():
+        _fake_run(runs_dir / name, [(10, 0.7), (20, best)], test, 0.75)
+    argv = ["run", "--only", "default:0+1,map", "--seeds", "0", "--runs", str(runs_dir), "--out", str(out)]
+    assert ablation.main(argv) == 0
+    summary = json.loads((out / "ablation.json").read_text())
+    assert [r["test_ratio"] for r in summary["default"]] == [0.96, 0.94]
+    assert [r["test_ratio"] for r in summary["map"]] == [0.79]

@@ -237,6 +237,14 @@ def test_shipped_configs_and_model_load():
     assert table_i == (200, 1e-4, 1.0, 1.0, 5)
     assert paper.features == (64, 64) and paper.strides == (1, 2)
     cfg, params, meta = checkpoint.load_model(ROOT / "checkpoints" / "default")
-    assert meta["command"] == "python train.py --num-envs 512"
-    q = cfg.network().apply(params, np.zeros((2, 45, 45, 4), np.float32))
+    # The README's first command (display-only flags aside) on configs/default.yaml as it is now.
+    display_only = {"--no-progress"}
+    assert [
+        w for w in meta["command"].split() if w not in display_only
+    ] == "python train.py --num-envs 512".split()
+    assert cfg == default
+    from mars_jax.env import ExplorationEnv
+
+    shape = ExplorationEnv(cfg.env_config()).observation_shape
+    q = cfg.network().apply(params, np.zeros((2, *shape), np.float32))
     assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()

@@ -39,6 +39,9 @@ TINY = dict(
 )
 
 
+SMALL = {**TINY, "size": 15, "max_rounds": 3}  # mazes end and are truncated within the run
+
+
 def _replay_env(cfg, s0, actions):
     """Step the env by hand with the run's actions from its initial state: per step the obs
     before the step, reward, info and the state after."""
@@ -147,7 +150,7 @@ def test_n_step_slots_are_built_from_the_one_step_ones():
     """With the same seed and no learning the actions are the same, so the 3-step run's slot at
     time t equals n_step_transition of the 1-step run's slots t, t+1, t+2 (ended episodes
     included)."""
-    one_cfg = dqn.DQNConfig(**{**TINY, "max_rounds": 3}, charge_relocation=True)
+    one_cfg = dqn.DQNConfig(**SMALL, charge_relocation=True)
     three_cfg = dataclasses.replace(one_cfg, n_step=3)
     runs = {}
     for cfg in (one_cfg, three_cfg):
@@ -169,26 +172,25 @@ def test_n_step_slots_are_built_from_the_one_step_ones():
     assert np.isclose(d, 0.9**3).any() and (d == 0).any()  # full windows and ended episodes
 
 
-def _batch(cfg, key):
-    s1, _ = jax.jit(dqn.make_train(dataclasses.replace(cfg, learning_starts=10**6)))(key)
-    return jax.tree_util.tree_map(lambda x: x[:16], s1.buffer.data)
-
-
 @pytest.mark.parametrize("masked", [False, True])
-def test_loss_uses_online_argmax_and_target_value(masked):
-    cfg = dqn.DQNConfig(**{**TINY, "action_mask": masked, "explore_feasible": 0.0}, demo_weight=0.0)
-    batch = _batch(cfg, jax.random.key(3))
+def test_loss_uses_online_argmax_and_target_value(masked, collected):
+    cfg, _, data, _ = collected
+    cfg = dataclasses.replace(cfg, action_mask=masked, demo_weight=0.0)
+    batch = jax.tree_util.tree_map(lambda x: jnp.asarray(x.reshape(-1, *x.shape[2:])[:16]), data)
+    # Random next-state masks (each with its first action), so that masking changes the argmax.
+    bits = jax.random.bits(jax.random.key(5), (16,), jnp.uint32) & jnp.uint32(2**25 - 1) | jnp.uint32(1)
+    batch = batch.replace(next_mask=bits)
     net = cfg.network()
     shape = dqn.make_env(cfg).observation_shape
     online, target = (net.init(jax.random.key(k), jnp.zeros((1, *shape))) for k in (10, 11))
     loss, _ = jax.jit(dqn.make_loss(cfg))(online, target, batch, 0.0)
 
-    def by_hand(argmax_params, value_params):
+    def by_hand(argmax_params, value_params, use_mask=masked):
         expand = lambda o: observations.expand(cfg.observation, o, 96)  # noqa: E731
         q = net.apply(online, expand(batch.obs))
         nxt = expand(batch.next_obs)
         qa, qv = net.apply(argmax_params, nxt), net.apply(value_params, nxt)
-        if masked:
+        if use_mask:
             qa = jnp.where(replay.unpack_mask(batch.next_mask, 25), qa, -jnp.inf)
         best = jnp.argmax(qa, -1)
         y = cfg.reward_scale * batch.reward + batch.discount * qv[jnp.arange(16), best]
@@ -197,6 +199,7 @@ def test_loss_uses_online_argmax_and_target_value(masked):
     assert float(loss) == pytest.approx(by_hand(online, target), rel=1e-5)
     assert float(loss) != pytest.approx(by_hand(target, online), rel=1e-3)  # swapped: caught
     assert float(loss) != pytest.approx(by_hand(target, target), rel=1e-3)  # plain DQN: caught
+    assert float(loss) != pytest.approx(by_hand(online, target, not masked), rel=1e-3)  # mask ignored
 
 
 def test_target_schedule_hard_and_soft():
@@ -204,7 +207,7 @@ def test_target_schedule_hard_and_soft():
     tau (0.1) then, and is unchanged in between."""
     for tau in (1.0, 0.1):
         cfg = dqn.DQNConfig(
-            **{**TINY, "learning_starts": N, "explore_feasible": 0.0},
+            **{**SMALL, "learning_starts": N, "explore_feasible": 0.0},
             grad_steps_per_iter=1,
             target_period=3,
             tau=tau,
