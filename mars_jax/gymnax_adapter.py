@@ -12,7 +12,11 @@ always carries ``terminated`` and ``truncated``.
 ``step`` is overridden, not ``step_env``: gymnax's own auto-reset would start a new maze at
 every local-episode end, while in the paper's MDP a dead end ends the local episode and the
 same maze goes on from where the global planner takes the agent. ``ExplorationEnv.step``
-already resets itself that way (a new maze only when a maze ends).
+already resets itself that way (a new maze only when a maze ends); ``step_env`` is the same
+step. ``is_terminal(state)`` says whether ``state`` ends a local episode, as ``step``'s
+``done`` does for the state it reached (before the reset): coverage reached, ``max_rounds``
+decisions, or (without ``charge_relocation``) a dead end. The params carry gymnax's
+``max_steps_in_episode`` (``EnvParams.max_rounds`` under gymnax's name).
 """
 
 from __future__ import annotations
@@ -47,6 +51,9 @@ class GymnaxExploration(_gymnax_env.Environment):
         return self.env.default_params
 
     def step(self, key: jax.Array, state: EnvState, action, params: EnvParams | None = None):
+        """One decision, the same maze going on after a dead end (a new maze only when one
+        ends): ``(obs, state, reward, done, info)`` under gymnax 0.0.x, ``(obs, state, reward,
+        terminated, truncated, info)`` under 1.x."""
         obs, state, reward, done, info = self.env.step(key, state, action, params)
         if SIX_VALUE_STEP:
             return obs, state, reward, info["terminated"], info["truncated"], info
@@ -56,8 +63,8 @@ class GymnaxExploration(_gymnax_env.Environment):
         return self.env.reset(key, params)
 
     def step_env(self, key, state, action, params):
-        obs, state, reward, done, info = self.env.step(key, state, action, params)
-        return obs, state, reward, done, info
+        """The same as ``step`` (the environment resets itself; see the module docstring)."""
+        return self.step(key, state, action, params)
 
     def reset_env(self, key, params):
         return self.env.reset(key, params)
@@ -65,8 +72,20 @@ class GymnaxExploration(_gymnax_env.Environment):
     def get_obs(self, state: EnvState, params=None, key=None) -> jax.Array:
         return self.env.observe(state)[0]
 
-    def is_terminal(self, state: EnvState, params) -> jax.Array:
-        return self.env.coverage(state) >= params.coverage
+    def is_terminal(self, state: EnvState, params: EnvParams | None = None) -> jax.Array:
+        """bool: ``state`` ends a local episode (what ``step``'s ``done`` says of the state it
+        reaches, before the reset): the coverage is reached, ``max_rounds`` decisions are made,
+        or the agent is at a dead end and dead ends end local episodes (the paper's MDP, no
+        ``charge_relocation``). With ``charge_relocation`` a dead end goes on to the global
+        planner; a dead end from which no frontier is reachable (which the step also ends) needs
+        the global search and is not detected here."""
+        params = params or self.default_params
+        explored = self.env.explored(state.free_known, state.free_total, params)
+        truncated = state.round >= params.max_rounds
+        if state.plan is None:  # deploy mode: Algorithm 1 handles dead ends
+            return explored | truncated
+        dead_end = state.plan.dead_end[0] & ~jnp.asarray(params.charge_relocation, bool)
+        return explored | truncated | dead_end
 
     @property
     def name(self) -> str:

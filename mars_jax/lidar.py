@@ -1,8 +1,11 @@
 """The 2D LiDAR: rays cast on the ground-truth grid reveal FREE cells up to the first WALL.
 
 ``num_rays`` rays leave the centre of the agent's cell at angles ``2*pi*(k + 0.5)/num_rays``
-(evenly spread; the half-step offset means no ray passes exactly through a cell corner or runs
-along a grid line, so the cells a ray crosses are unambiguous). A ray crosses, in order, every
+(evenly spread). A ray from a cell centre passes exactly through a cell corner only at a
+diagonal (45 degrees plus a multiple of 90), and ``2*pi*(k + 0.5)/num_rays`` is such an angle
+for some k exactly when ``num_rays`` is 4 modulo 8 (4, 12, 20, ..., 60): those counts are
+rejected, so no ray passes through a corner or runs along a grid line and the cells a ray
+crosses are unambiguous (mirror-symmetric scans). A ray crosses, in order, every
 cell it enters at a distance below ``max_range``. It reveals those cells up to and including
 the first WALL, which it reveals as WALL; nothing behind a wall is revealed. Outside the grid
 reads as WALL.
@@ -64,6 +67,12 @@ def ray_table(num_rays: int = NUM_RAYS, max_range: int = MAX_RANGE) -> RayTable:
     """Tabulate the cells each ray crosses. Raises ValueError for a bad setting."""
     if int(num_rays) != num_rays or num_rays < 1:
         raise ValueError(f"LiDAR num_rays must be a positive integer, got {num_rays!r}")
+    if num_rays % 8 == 4:
+        raise ValueError(
+            f"LiDAR num_rays {num_rays} is 4 modulo 8, so some rays pass exactly through cell "
+            f"corners (45 degrees); use one that is not, e.g. {num_rays - 1}, {num_rays + 1}, "
+            f"{num_rays + 4} (valid: any positive count except 4, 12, 20, ...)"
+        )
     if not (max_range > 0):
         raise ValueError(f"LiDAR max_range must be positive, got {max_range!r}")
     rays = [ray_cells(2 * math.pi * (k + 0.5) / num_rays, max_range) for k in range(num_rays)]

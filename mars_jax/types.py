@@ -109,6 +109,11 @@ class EnvParams:
     loop_fraction: float = 0.0
     maze_bank: chex.Array | None = None  # int8[M, L, L]: resets draw from these (else generate)
 
+    @property
+    def max_steps_in_episode(self) -> int:
+        """gymnax's name for the step limit: ``max_rounds`` (one field, so the two never differ)."""
+        return self.max_rounds
+
 
 @struct.dataclass
 class AgentState:

@@ -150,6 +150,29 @@ def test_scan_along_a_path_is_the_union_of_scans(mazes, stride):
     np.testing.assert_array_equal(np.asarray(out), expected)
 
 
+@pytest.mark.parametrize("num_rays", [4, 12, 20, 60, 68])
+def test_ray_counts_with_diagonal_rays_are_rejected(num_rays):
+    with pytest.raises(ValueError, match=f"num_rays {num_rays} is 4 modulo 8"):
+        lidar.ray_table(num_rays, 10)
+
+
+def _mirrored_rays(num_rays: int, max_range: int = 10) -> tuple[list, list]:
+    """Each ray's crossed cells, and the same rays mirrored on the diagonal (row <-> col)."""
+    rays = [lidar.ray_cells(2 * math.pi * (k + 0.5) / num_rays, max_range) for k in range(num_rays)]
+    return sorted(map(sorted, rays)), sorted(sorted((c, r) for r, c in ray) for ray in rays)
+
+
+@pytest.mark.parametrize("num_rays", [8, 16, 24, 64])
+def test_valid_ray_counts_give_mirror_symmetric_scans(num_rays):
+    """For R = 0 mod 8 the angles are symmetric about the diagonal, and with no ray through a
+    corner so are the cells they cross; a 4-mod-8 count (bypassing the check) is not."""
+    lidar.ray_table(num_rays, 10)  # accepted
+    rays, mirrored = _mirrored_rays(num_rays)
+    assert rays == mirrored
+    rays, mirrored = _mirrored_rays(num_rays + 4)  # has 45-degree rays
+    assert rays != mirrored
+
+
 def test_bad_settings_raise():
     with pytest.raises(ValueError, match="num_rays"):
         lidar.ray_table(0, 10)

@@ -1,0 +1,386 @@
+"""PPO on the exploration MDP, written in the purejaxrl style: a worked example of using
+mars_jax's functional environment from your own JAX RL code.
+
+    python examples/ppo.py                                   # 15x15, a minute or two on 2 CPU cores
+    python examples/ppo.py --size 50 --total-steps 600000    # 50x50
+    python examples/ppo.py --gymnax                          # through the gymnax adapter
+
+What it uses of mars_jax: ``ExplorationEnv`` (``reset`` / ``step`` with ``key``, ``state``,
+``params``, automatic reset, ``jax.vmap`` over envs), the ``"features"`` observation (25
+clusters x 12 numbers), ``env.frontier_mask`` (the clusters whose goal is a frontier cell) to
+mask the policy's logits, ``EnvParams.charge_relocation`` (a maze's return is its evaluation
+reward) and, for the final score, ``SwarmEnv`` + ``evaluation.run_systems`` against the greedy
+planner on unseen mazes. With ``--gymnax`` the rollouts go through ``GymnaxExploration`` (the
+mask is read from the state it returns, as any gymnax user would).
+
+``make_train(config)`` returns a pure ``train(key) -> (runner_state, metrics)``: every update
+collects ``num_steps`` steps of ``num_envs`` envs in one ``lax.scan``, computes GAE and runs
+``update_epochs`` epochs of clipped-PPO minibatch updates, all under ``jit``. The script runs the
+same update in jitted chunks so it can print progress, then writes ``--out``/``metrics.json``,
+``learning_curve.png`` and ``eval.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mars_jax import evaluation, policies  # noqa: E402
+from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv  # noqa: E402
+from mars_jax.types import EnvConfig, EnvParams  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    size: int = 15
+    num_envs: int = 64
+    num_steps: int = 32  # env steps per env per update
+    total_steps: int = 200_000  # env transitions
+    learning_rate: float = 3e-4
+    anneal_lr: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    ent_coef: float = 0.01
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    update_epochs: int = 4
+    num_minibatches: int = 4
+    reward_scale: float = 0.1  # rewards enter the loss scaled (Eq. 1 rewards are tens of steps)
+    hidden: int = 64
+    max_rounds: int = 500
+    maze_bank: int = 256  # pre-generated mazes the resets draw from
+    gymnax: bool = False  # step through GymnaxExploration instead of ExplorationEnv
+
+    @property
+    def num_updates(self) -> int:
+        return max(1, self.total_steps // (self.num_envs * self.num_steps))
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.num_envs * self.num_steps // self.num_minibatches
+
+
+class ActorCritic(nn.Module):
+    """A shared per-cluster MLP: obs float32[..., 25, F] -> (logits float32[..., 25], value
+    float32[...]); the value reads the mean of the cluster embeddings."""
+
+    hidden: int = 64
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        x = nn.relu(nn.LayerNorm()(nn.Dense(self.hidden)(obs)))
+        x = nn.relu(nn.Dense(self.hidden)(x))
+        logits = nn.Dense(1, kernel_init=nn.initializers.orthogonal(0.01))(x)[..., 0]
+        v = nn.relu(nn.Dense(self.hidden)(x.mean(axis=-2)))
+        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0))(v)[..., 0]
+        return logits, value
+
+
+def masked_logits(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Logits of the frontier clusters only (all clusters where the mask is empty: a dead end,
+    which only a maze truncation or a new maze can leave behind)."""
+    mask = mask | ~mask.any(axis=-1, keepdims=True)
+    return jnp.where(mask, logits, -1e9)
+
+
+class Transition(NamedTuple):
+    obs: jax.Array
+    mask: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    maze_done: jax.Array
+    maze_return: jax.Array
+
+
+class RunnerState(NamedTuple):
+    train_state: Any  # (params, opt_state)
+    env_state: Any
+    obs: jax.Array
+    key: jax.Array
+    update: jax.Array
+
+
+def make_env(config: PPOConfig):
+    """The environment, its params (maze bank, charged relocation) and ``mask_of(state)``."""
+    env = ExplorationEnv(EnvConfig(size=config.size, observation="features"))
+    params = EnvParams(max_rounds=config.max_rounds, charge_relocation=True)
+    params = env.params_with_maze_bank(jax.random.key(2**20 + config.size), config.maze_bank, params)
+    if config.gymnax:
+        from mars_jax.gymnax_adapter import GymnaxExploration
+
+        return GymnaxExploration(env), env, params
+    return env, env, params
+
+
+def make_train(config: PPOConfig):
+    """``(init(key) -> RunnerState, update(RunnerState) -> (RunnerState, metrics))`` and a pure
+    ``train(key)`` that scans ``update`` ``config.num_updates`` times."""
+    step_env, env, env_params = make_env(config)
+    network = ActorCritic(config.hidden)
+    schedule = (
+        optax.linear_schedule(
+            config.learning_rate, 0.0, config.num_updates * config.update_epochs * config.num_minibatches
+        )
+        if config.anneal_lr
+        else config.learning_rate
+    )
+    tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(schedule, eps=1e-5))
+
+    def env_step(key, state, action):
+        out = step_env.step(key, state, action, env_params)
+        obs, state, reward, done, info = (*out[:3], out[3] | out[4], out[5]) if len(out) == 6 else out
+        return obs, state, reward, done, info
+
+    def init(key: jax.Array) -> RunnerState:
+        k_net, k_env, key = jax.random.split(key, 3)
+        obs, env_state = jax.vmap(step_env.reset, in_axes=(0, None))(
+            jax.random.split(k_env, config.num_envs), env_params
+        )
+        params = network.init(k_net, obs[:1])
+        return RunnerState((params, tx.init(params)), env_state, obs, key, jnp.int32(0))
+
+    def collect(runner: RunnerState, _):
+        (params, _), env_state, obs, key, _ = runner
+        key, k_act, k_step = jax.random.split(key, 3)
+        mask = env.frontier_mask(env_state)[:, 0]
+        logits, value = network.apply(params, obs)
+        logits = masked_logits(logits, mask)
+        action = jax.random.categorical(k_act, logits)
+        log_prob = jax.nn.log_softmax(logits)[jnp.arange(config.num_envs), action]
+        obs2, env_state, reward, done, info = jax.vmap(env_step)(
+            jax.random.split(k_step, config.num_envs), env_state, action
+        )
+        t = Transition(
+            obs, mask, action, log_prob, value, reward, done, info["maze_done"], info["metrics"].reward[:, 0]
+        )
+        return runner._replace(env_state=env_state, obs=obs2, key=key), t
+
+    def gae(traj: Transition, last_value: jax.Array) -> tuple[jax.Array, jax.Array]:
+        def body(carry, t):
+            advantage, next_value = carry
+            not_done = 1.0 - t.done.astype(jnp.float32)
+            delta = config.reward_scale * t.reward + config.gamma * next_value * not_done - t.value
+            advantage = delta + config.gamma * config.gae_lambda * not_done * advantage
+            return (advantage, t.value), advantage
+
+        _, advantages = jax.lax.scan(body, (jnp.zeros_like(last_value), last_value), traj, reverse=True)
+        return advantages, advantages + traj.value
+
+    def loss_fn(params, batch: Transition, advantages, targets):
+        logits, value = network.apply(params, batch.obs)
+        logp_all = jax.nn.log_softmax(masked_logits(logits, batch.mask))
+        log_prob = jnp.take_along_axis(logp_all, batch.action[:, None], axis=-1)[:, 0]
+        ratio = jnp.exp(log_prob - batch.log_prob)
+        adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        actor = -jnp.minimum(
+            ratio * adv, jnp.clip(ratio, 1 - config.clip_eps, 1 + config.clip_eps) * adv
+        ).mean()
+        v_clipped = batch.value + jnp.clip(value - batch.value, -config.clip_eps, config.clip_eps)
+        critic = 0.5 * jnp.maximum((value - targets) ** 2, (v_clipped - targets) ** 2).mean()
+        probs = jnp.exp(logp_all)
+        entropy = -jnp.sum(jnp.where(probs > 0, probs * logp_all, 0.0), axis=-1).mean()
+        return actor + config.vf_coef * critic - config.ent_coef * entropy, (actor, critic, entropy)
+
+    def update(runner: RunnerState, _=None):
+        runner, traj = jax.lax.scan(collect, runner, None, config.num_steps)
+        (params, opt_state), key = runner.train_state, runner.key
+        _, last_value = network.apply(params, runner.obs)
+        advantages, targets = gae(traj, last_value)
+
+        def epoch(carry, k):
+            params, opt_state = carry
+            n = config.num_envs * config.num_steps
+            perm = jax.random.permutation(k, n)
+            flat = jax.tree_util.tree_map(lambda x: x.reshape(n, *x.shape[2:]), (traj, advantages, targets))
+            mbs = jax.tree_util.tree_map(
+                lambda x: x[perm].reshape(config.num_minibatches, config.minibatch_size, *x.shape[1:]), flat
+            )
+
+            def minibatch(carry, mb):
+                params, opt_state = carry
+                (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *mb)
+                updates, opt_state = tx.update(grads, opt_state, params)
+                return (optax.apply_updates(params, updates), opt_state), (loss, *aux)
+
+            return jax.lax.scan(minibatch, (params, opt_state), mbs)
+
+        key, k_epochs = jax.random.split(key)
+        (params, opt_state), losses = jax.lax.scan(
+            epoch, (params, opt_state), jax.random.split(k_epochs, config.update_epochs)
+        )
+        ended = traj.maze_done.astype(jnp.float32)
+        metrics = {
+            "env_steps": (runner.update + 1) * config.num_envs * config.num_steps,
+            "reward_per_step": traj.reward.mean(),
+            "mazes": ended.sum(),
+            "maze_return": (traj.maze_return * ended).sum() / jnp.maximum(ended.sum(), 1.0),
+            "loss": losses[0].mean(),
+            "entropy": losses[3].mean(),
+        }
+        runner = runner._replace(train_state=(params, opt_state), key=key, update=runner.update + 1)
+        return runner, metrics
+
+    def train(key: jax.Array):
+        return jax.lax.scan(update, init(key), None, config.num_updates)
+
+    return init, update, train
+
+
+def ppo_policy(config: PPOConfig, params: Any, env: SwarmEnv) -> policies.Policy:
+    """Deploy: the argmax of the masked logits (``GREEDY`` at a dead end)."""
+    network = ActorCritic(config.hidden)
+
+    def policy(obs: jax.Array, state) -> jax.Array:
+        logits, _ = network.apply(params, obs)
+        mask = env.frontier_mask(state)
+        best = jnp.argmax(masked_logits(logits, mask), axis=-1).astype(jnp.int32)
+        return jnp.where(mask.any(-1), best, GREEDY)
+
+    return policy
+
+
+def score(config: PPOConfig, params: Any, key: jax.Array, episodes: int) -> dict[str, float]:
+    """rl-1 (the PPO policy with Algorithm 1's fallbacks), greedy-1 and always-own-cluster on
+    the same unseen mazes: mean total reward and the ratios to greedy-1."""
+    one = SwarmEnv(EnvConfig(size=config.size, observation="features"))
+    systems = {
+        "greedy-1": (one, policies.greedy_policy),
+        "ppo-1": (one, ppo_policy(config, params, one)),
+        "own-cluster-1": (one, policies.own_cluster),
+    }
+    res = evaluation.run_systems(systems, key, episodes, EnvParams(max_rounds=40 * config.size))
+    out = {f"{k}/reward": float(np.mean(v["reward"])) for k, v in res.items()}
+    for k in ("ppo-1", "own-cluster-1"):
+        out[f"{k}/greedy reward"] = out[f"{k}/reward"] / out["greedy-1/reward"]
+    return out
+
+
+def plot(rows: list[dict], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.array([r["env_steps"] for r in rows]) / 1e3
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    for ax, k, label in zip(
+        axes,
+        ("maze_return", "reward_per_step", "entropy"),
+        ("return of the mazes that ended (Eq. 1)", "reward per step", "policy entropy"),
+        strict=True,
+    ):
+        ax.plot(x, [r[k] for r in rows], lw=1.3)
+        ax.set_xlabel("env steps (thousands)")
+        ax.set_title(label, fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="examples/ppo.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("--size", type=int, default=15)
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--num-steps", type=int, default=32, help="steps per env per update")
+    p.add_argument("--total-steps", type=float, default=200_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--log-every", type=int, default=10, help="updates per jitted chunk (one line each)")
+    p.add_argument("--eval-episodes", type=int, default=32)
+    p.add_argument("--gymnax", action="store_true", help="step through the gymnax adapter")
+    p.add_argument("--out", default="runs/ppo", help="output directory (must be new or empty)")
+    p.add_argument("--overwrite", action="store_true")
+    args = p.parse_args(argv)
+    problems = [
+        (args.size < 15, f"--size must be >= 15, got {args.size}"),
+        (args.num_envs < 1 or args.num_steps < 1, "--num-envs and --num-steps must be >= 1"),
+        (args.total_steps < args.num_envs * args.num_steps, "--total-steps must cover one update"),
+        (args.log_every < 1 or args.eval_episodes < 1, "--log-every and --eval-episodes must be >= 1"),
+    ]
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.overwrite:
+        problems.append((True, f"{out} holds results; pass --overwrite or another --out"))
+    for bad, message in problems:
+        if bad:
+            print(f"ppo.py: error: {message}", file=sys.stderr)
+            return 2
+    if args.num_envs * args.num_steps % 4:
+        print(
+            "ppo.py: error: --num-envs x --num-steps must be a multiple of 4 (minibatches)", file=sys.stderr
+        )
+        return 2
+    config = PPOConfig(
+        size=args.size,
+        num_envs=args.num_envs,
+        num_steps=args.num_steps,
+        total_steps=int(args.total_steps),
+        gymnax=args.gymnax,
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    init, update, _ = make_train(config)
+    chunk = jax.jit(lambda r: jax.lax.scan(update, r, None, args.log_every))
+    key, k_eval = jax.random.split(jax.random.key(args.seed))
+    runner = jax.jit(init)(key)
+    rows, start = [], time.perf_counter()
+    print(
+        f"PPO at {config.size}x{config.size}: {config.num_updates} updates of "
+        f"{config.num_envs} envs x {config.num_steps} steps"
+    )
+    try:
+        while int(runner.update) < config.num_updates:
+            runner, m = chunk(runner)
+            m = jax.device_get(m)
+            ended = m["mazes"].sum()
+            row = {
+                "update": int(runner.update),
+                "env_steps": int(m["env_steps"][-1]),
+                "wall_s": round(time.perf_counter() - start, 1),
+                "reward_per_step": float(m["reward_per_step"].mean()),
+                "maze_return": float((m["maze_return"] * m["mazes"]).sum() / max(ended, 1)),
+                "mazes": int(ended),
+                "loss": float(m["loss"].mean()),
+                "entropy": float(m["entropy"].mean()),
+            }
+            rows.append(row)
+            print(
+                f"update {row['update']:5d}  steps {row['env_steps']:8d}  {row['wall_s']:7.1f}s  "
+                f"reward/step {row['reward_per_step']:6.2f}  maze return {row['maze_return']:8.1f} "
+                f"({row['mazes']} mazes)  entropy {row['entropy']:.2f}",
+                flush=True,
+            )
+    except KeyboardInterrupt:
+        print("interrupted: scoring the policy so far", file=sys.stderr)
+    (out / "metrics.json").write_text(json.dumps(rows, indent=1) + "\n")
+    if rows:
+        plot(rows, out / "learning_curve.png", f"PPO, {config.size}x{config.size}, {config.num_envs} envs")
+    report = score(config, runner.train_state[0], k_eval, args.eval_episodes)
+    report.update(config=dataclasses.asdict(config), wall_s=round(time.perf_counter() - start, 1))
+    (out / "eval.json").write_text(json.dumps(report, indent=1) + "\n")
+    print(
+        f"unseen {config.size}x{config.size} mazes ({args.eval_episodes}): ppo-1 / greedy-1 "
+        f"{report['ppo-1/greedy reward']:.3f}, "
+        f"own-cluster-1 / greedy-1 {report['own-cluster-1/greedy reward']:.3f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
