@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
 
 from mars_jax import maze
+
+# XLA's persistent compilation cache, shared by the xdist workers and the subprocesses the tests
+# start (train.py runs, the SIGKILL test, the two-device run): the same tiny configs compile once
+# per machine instead of once per process. Compiled programs are keyed by their HLO and the JAX
+# version, so results are unchanged; a clean clone (CI) starts empty.
+_CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-compilation"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(_CACHE))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update(
+    "jax_persistent_cache_min_compile_time_secs",
+    float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]),
+)
 
 
 @pytest.fixture(scope="session")
