@@ -17,7 +17,6 @@ import argparse
 import csv
 import json
 import os
-import platform
 import shutil
 import sys
 import time
@@ -236,7 +235,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
     import numpy as np
     from tqdm import tqdm
 
-    from mars_jax import evaluation, plots, sharding
+    from mars_jax import evaluation, host, plots, sharding
     from mars_jax.types import EnvParams
 
     out: Path = checked["out"]
@@ -250,7 +249,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         "args": vars(args),
         "model": {"path": args.checkpoint, "trained": meta},
         "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)",
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+        "machine": f"{host.cpu_name()}, {os.cpu_count()} cores",
         "jax": jax.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M %Z"),
         "results": {},

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import signal
 import sys
@@ -195,17 +194,6 @@ def check_finite(metrics: dict, first_iteration: int) -> None:
             raise FloatingPointError(f"{name} became NaN or infinite at iteration {it}; training stopped")
 
 
-def cpu_name() -> str:
-    """The CPU's model name (/proc/cpuinfo), else what ``platform`` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def plot_learning_curve(run_dir: Path) -> Path | None:
     """learning_curve.png from metrics.jsonl: return, masks, agreement with greedy, validation, loss, Q."""
     import matplotlib
@@ -258,7 +246,7 @@ def train(args) -> int:
     import jax
     from tqdm import tqdm
 
-    from mars_jax import checkpoint, dqn, evaluation, sharding
+    from mars_jax import checkpoint, dqn, evaluation, host, sharding
     from mars_jax import config as config_lib
 
     if args.distributed:
@@ -312,7 +300,7 @@ def train(args) -> int:
         return {
             "command": "python train.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
             "wall_s": round(wall, 1),
-            "machine": f"{cpu_name()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
+            "machine": f"{host.cpu_name()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
             "jax": jax.__version__,
             "date": time.strftime("%Y-%m-%d"),
             "env_steps": int(state.env_steps),

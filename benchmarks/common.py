@@ -14,6 +14,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from mars_jax import host
+
 
 def time_jax(fn: Callable, *args, repeats: int = 5) -> float:
     """Median wall time (s) of ``fn(*args)`` after one warm-up call (compilation excluded)."""
@@ -50,18 +52,9 @@ def parse_ints(text: str, flag: str, minimum: int = 1) -> list[int]:
 
 def machine() -> dict:
     """What ran the benchmark."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
     return {
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "cpu": cpu,
+        "cpu": host.cpu_name(),
         "cores": os.cpu_count(),
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
