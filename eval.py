@@ -35,6 +35,7 @@ CLAIMS = [
     ("MARS-k / greedy-1 time (makespan)", "MARS-k", "greedy-1", "makespan", 0.15),
     ("rl-1 / greedy-1 reward", "rl-1", "greedy-1", "reward", 1.25 / 1.45),
 ]
+SPEC_READINGS = {"new_squares": "swarm", "step_cost": "total", "comm_range": 10.0, "stop": "swarm"}
 AGREE = 0.15  # a ratio within 15% of the paper's is reported as agreeing
 
 
@@ -70,6 +71,30 @@ def build_parser() -> Parser:
     p.add_argument("--k-sweep", default="1,2,3,5,8", help="k values of MARS-k for Fig. 4c ('' for none)")
     p.add_argument("--checkpoint", default="checkpoints/default", help="exported model directory")
     p.add_argument("--coverage", type=float, default=0.8, help="fraction of FREE cells that ends a maze")
+    readings = p.add_argument_group(
+        "readings of the swarm's rules (SPEC's are the defaults; README, 'Readings of the swarm figures')"
+    )
+    readings.add_argument(
+        "--new-squares",
+        choices=("swarm", "own"),
+        default="swarm",
+        help="Eq. 1's new squares: new to the swarm map, or to the mover's own map",
+    )
+    readings.add_argument(
+        "--step-cost",
+        choices=("total", "makespan"),
+        default="total",
+        help="Eq. 1's steps: every agent's own, or the growth of the swarm's makespan",
+    )
+    readings.add_argument(
+        "--comm-range", type=float, default=10.0, help="rendez-vous range in cells ('inf': unlimited)"
+    )
+    readings.add_argument(
+        "--stop",
+        choices=("swarm", "own"),
+        default="swarm",
+        help="the maze ends at the swarm map's coverage, or when every agent's own map reaches it",
+    )
     p.add_argument("--max-rounds", type=int, default=None, help="round limit per maze (default 40 * size)")
     p.add_argument("--seed", type=int, default=0, help="mazes and starts (per size: fold_in(seed, size))")
     p.add_argument("--out", default="results/eval", help="output directory (must be new or empty)")
@@ -99,6 +124,8 @@ def check_args(args: argparse.Namespace) -> dict:
         raise UsageError(f"--agents must be at least 1, got {args.agents}")
     if not 0.0 < args.coverage <= 1.0:
         raise UsageError(f"--coverage must be in (0, 1], got {args.coverage}")
+    if not args.comm_range >= 0.0:  # also rejects nan
+        raise UsageError(f"--comm-range must be at least 0 (or inf), got {args.comm_range}")
     if args.max_rounds is not None and args.max_rounds < 1:
         raise UsageError(f"--max-rounds must be at least 1, got {args.max_rounds}")
     if not 0 <= args.render <= args.episodes:
@@ -142,6 +169,21 @@ def plan(sizes: list[int], k: int, sweep: list[int], baselines: bool = True) -> 
     return tasks
 
 
+def json_number(value):
+    """``value``, with an infinite float as the string "inf" (strict JSON has no infinity)."""
+    return "inf" if isinstance(value, float) and value == float("inf") else value
+
+
+def readings_line(readings: dict) -> str:
+    """One line naming the swarm rules' readings of a run, and whether they are SPEC's."""
+    spec = SPEC_READINGS
+    text = (
+        f"new squares: {readings['new_squares']}, steps: {readings['step_cost']}, "
+        f"communication range: {readings['comm_range']}, stop: {readings['stop']}"
+    )
+    return f"Readings: {text} ({'SPEC' if readings == spec else 'differs from SPEC'})"
+
+
 def write_results(out: Path, payload: dict) -> None:
     """results.json (atomically: a temporary file, then a rename) and results.csv."""
     tmp = out / "results.json.tmp"
@@ -163,6 +205,8 @@ def claims_table(payload: dict, k: int) -> str:
 
     sizes = list(payload["results"])
     lines = [
+        readings_line(payload.get("readings", SPEC_READINGS)),
+        "",
         f"| ratio (k = {k}) | paper | " + " | ".join(f"L={s}" for s in sizes) + " | agrees (within 15%) |",
         "|---|---|" + "---|" * len(sizes) + "---|",
     ]
@@ -243,15 +287,17 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     k = args.agents
+    readings = {"new_squares": args.new_squares, "step_cost": args.step_cost, "stop": args.stop}
     mesh = sharding.make_mesh(checked["devices"]) if checked["devices"] > 1 else None
     dev = jax.devices()[0]
     payload = {
-        "args": vars(args),
+        "args": {name: json_number(v) for name, v in vars(args).items()},
         "model": {"path": args.checkpoint, "trained": meta},
         "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)",
         "machine": f"{host.cpu_name()}, {os.cpu_count()} cores",
         "jax": jax.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M %Z"),
+        "readings": {**readings, "comm_range": json_number(args.comm_range)},
         "results": {},
         "k_sweep": {},
         "complete": False,
@@ -262,14 +308,16 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
     try:
         for size, name, agents in bar:
             bar.set_description(f"L={size} {name}")
-            params = EnvParams(coverage=args.coverage, max_rounds=args.max_rounds or 40 * size)
+            params = EnvParams(
+                coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
+            )
             key = jax.random.fold_in(jax.random.key(args.seed), size)
             sweep_only = name.startswith("MARS-") and name != "MARS-k"
             system = "MARS-k" if sweep_only else name
             if system in evaluation.BASELINES:
                 env, policy = evaluation.baseline_systems(size, cfg)[system]
             else:
-                env, policy = evaluation.paper_systems(size, agents, cfg, net_params)[system]
+                env, policy = evaluation.paper_systems(size, agents, cfg, net_params, readings)[system]
             metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, mesh)
             summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
             summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}

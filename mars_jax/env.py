@@ -151,6 +151,8 @@ class SwarmEnv(_Base):
     replaced by the greedy local planner, a dead end calls the greedy global planner, and the
     maze ends when the swarm knows ``params.coverage`` of its FREE cells (or after
     ``params.max_rounds`` rounds). Rewards float32[k] are each agent's Eq. 1 reward this round.
+    ``EnvConfig.new_squares`` / ``step_cost`` / ``stop`` choose other readings of Eq. 1 and of
+    the stop (SPEC's are the defaults); ``params.comm_range`` sets the rendez-vous range.
     """
 
     def reset(self, key: jax.Array, params: EnvParams | None = None):
@@ -158,11 +160,20 @@ class SwarmEnv(_Base):
         state = self.new_maze(key, params)
         return self.observe(state), state
 
+    def own_explored(self, agent_maps: jax.Array, state: EnvState, params: EnvParams) -> jax.Array:
+        """bool[...]: each map (``agent_maps`` int8[..., L, L]) knows the coverage threshold of the
+        maze's FREE cells (a map holds only true cells, so its FREE cells are known FREE cells)."""
+        known = jnp.sum(agent_maps == maps.FREE, axis=(-2, -1), dtype=jnp.int32)
+        return self.explored(known, state.free_total, params)
+
     def turn(self, state: EnvState, i: jax.Array, action: jax.Array, params: EnvParams):
         """Agent ``i`` decides and moves (Algorithm 1's loop body). Returns (state, reward)."""
         cfg = self.cfg
         agent: AgentState = _index(state.agents, i)
-        explored = self.explored(state.free_known, state.free_total, params)
+        if cfg.stop == "own":
+            explored = self.own_explored(agent.map, state, params)
+        else:
+            explored = self.explored(state.free_known, state.free_total, params)
         plan = planners.local_plan(agent.map, agent.pos, cfg)
         greedy = action < 0
         a = jnp.clip(action, 0, cfg.num_actions - 1)
@@ -185,30 +196,51 @@ class SwarmEnv(_Base):
         path = jnp.where(dead_end, global_path, local_path)
         acts = ~explored & (~dead_end | reachable)
         steps = jnp.where(acts, jnp.where(dead_end, global_steps, local_steps), 0)
-        agent_map, scanned, swarm_map, new, new_free = moves.walk(
-            state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg
+        moved = moves.walk(
+            state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg, cfg.num_agents > 1
         )
-        reward = jnp.where(acts, (new - steps).astype(jnp.float32), 0.0)
+        m = state.metrics
+        walked = m.steps.at[i].add(steps)
+        reward = jnp.where(acts, self.move_reward(moved, steps, walked.max() - m.steps.max()), 0.0)
         agent = agent.replace(
-            map=agent_map,
-            scanned=scanned,
+            map=moved.agent_map,
+            scanned=moved.scanned,
             pos=jnp.where(acts, path[steps], agent.pos),
-            last_new=jnp.where(acts, new, agent.last_new),
+            last_new=jnp.where(acts, moved.new, agent.last_new),
         )
         agents = _set(state.agents, i, agent)
         agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
-        m = state.metrics
         one = acts.astype(jnp.int32)
         metrics = Metrics(
             reward=m.reward.at[i].add(reward),
-            steps=m.steps.at[i].add(steps),
+            steps=walked,
             decisions=m.decisions.at[i].add(one),
             global_calls=m.global_calls.at[i].add(one * dead_end),
             fallbacks=m.fallbacks.at[i].add(one * fallback),
             infeasible=m.infeasible.at[i].add(one * (~greedy & ~dead_end & ~plan.feasible[a])),
+            new_squares=m.new_squares.at[i].add(moved.new),
+            new_own=m.new_own.at[i].add(moved.new_own),
         )
-        state = state.replace(agents=agents, swarm_map=swarm_map, free_known=state.free_known + new_free)
+        state = state.replace(
+            agents=agents, swarm_map=moved.swarm_map, free_known=state.free_known + moved.new_free
+        )
         return state.replace(metrics=metrics), reward
+
+    def move_reward(self, moved: moves.Walk, steps: jax.Array, makespan_growth: jax.Array) -> jax.Array:
+        """Eq. 1 for a feasible move in the config's readings (``EnvConfig.new_squares`` and
+        ``step_cost``): new squares (in U or in G_i) minus steps (the agent's, or the growth of
+        the swarm's makespan). Summed over a maze, the makespan reading's swarm reward is its new
+        squares minus its makespan."""
+        new = moved.new_own if self.cfg.new_squares == "own" else moved.new
+        cost = makespan_growth if self.cfg.step_cost == "makespan" else steps
+        return (new - cost).astype(jnp.float32)
+
+    def ended(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """bool: the maze is explored in the config's ``stop`` reading (U's coverage, or every
+        agent's own map's)."""
+        if self.cfg.stop == "own":
+            return jnp.all(self.own_explored(state.agents.map, state, params))
+        return self.explored(state.free_known, state.free_total, params)
 
     def play_round(self, state: EnvState, actions: jax.Array, params: EnvParams):
         """One round without automatic reset: (state, rewards float32[k], terminated, truncated)."""
@@ -222,7 +254,7 @@ class SwarmEnv(_Base):
         k = self.cfg.num_agents
         state, rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
         state = state.replace(round=state.round + 1)
-        terminated = self.explored(state.free_known, state.free_total, params)
+        terminated = self.ended(state, params)
         truncated = ~terminated & (state.round >= params.max_rounds)
         return state, rewards, terminated, truncated
 
@@ -300,7 +332,7 @@ class ExplorationEnv(_Base):
         feasible = plan.feasible[action]
         path, steps = planners.local_path(plan, plan.goal[action], cfg)
         steps = jnp.where(feasible, steps, 0)
-        agent_map, scanned, swarm_map, new, new_free = moves.walk(
+        agent_map, scanned, swarm_map, new, new_free, _ = moves.walk(
             state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg
         )
         free_known = state.free_known + new_free
@@ -317,7 +349,7 @@ class ExplorationEnv(_Base):
         # A dead end: the greedy global planner moves the agent on.
         g_path, g_steps, reachable = planners.greedy_global(agent_map, jnp.where(dead_end, pos, -1), cfg)
         g_steps = jnp.where(dead_end, g_steps, 0)
-        agent_map, scanned, swarm_map, g_new, g_free = moves.walk(
+        agent_map, scanned, swarm_map, g_new, g_free, _ = moves.walk(
             state.truth, agent_map, scanned, swarm_map, g_path, g_steps, cfg
         )
         free_known = free_known + g_free
@@ -335,6 +367,8 @@ class ExplorationEnv(_Base):
             global_calls=m.global_calls + dead_end.astype(jnp.int32),
             fallbacks=m.fallbacks,
             infeasible=m.infeasible + (~feasible).astype(jnp.int32),
+            new_squares=m.new_squares + new + g_new,
+            new_own=m.new_own + new + g_new,  # one agent: G_i is U
         )
         agent = agent.replace(map=agent_map, scanned=scanned, pos=pos, last_new=new)
         rounds = state.round + 1

@@ -21,13 +21,33 @@ SYSTEMS = ("greedy-1", "rl-1", "greedy-k", "MARS-k")
 # architecture at its initialisation (what training added is the gap to rl-1).
 BASELINES = ("own-cluster-1", "random-1", "untrained-1")
 UNTRAINED_SEED = 12345  # the untrained network's initialisation (fixed, so every run compares alike)
-METRICS = ("reward", "steps", "makespan", "decisions", "coverage", "global_calls", "fallbacks", "rounds")
+METRICS = (
+    "reward",
+    "steps",
+    "makespan",
+    "decisions",
+    "coverage",
+    "global_calls",
+    "fallbacks",
+    "rounds",
+    "new_squares",
+    "new_own",
+)
 
 
-def swarm_env(config: Any, size: int, k: int) -> SwarmEnv:
+def swarm_env(config: Any, size: int, k: int, readings: dict[str, str] | None = None) -> SwarmEnv:
     """Algorithm 1 with ``k`` agents at ``size``, observing what the model (``config``, a
-    ``dqn.DQNConfig``) was trained on."""
-    return SwarmEnv(EnvConfig(size=size, num_agents=k, observation=config.observation))
+    ``dqn.DQNConfig``) was trained on, in the swarm rules' ``readings`` (``EnvConfig`` fields
+    ``new_squares`` / ``step_cost`` / ``stop``; SPEC's by default)."""
+    return SwarmEnv(EnvConfig(size=size, num_agents=k, observation=config.observation, **(readings or {})))
+
+
+def reward_readings(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-episode swarm reward in each reading of Eq. 1 (``"<new_squares>/<step_cost>"``),
+    from one rollout's metrics: the reward readings change what a move earns, not the play."""
+    squares = {"swarm": metrics["new_squares"], "own": metrics["new_own"]}
+    cost = {"total": metrics["steps"], "makespan": metrics["makespan"]}
+    return {f"{a}/{b}": squares[a] - cost[b] for a in squares for b in cost}
 
 
 def untrained_params(config: Any) -> Any:
@@ -37,11 +57,12 @@ def untrained_params(config: Any) -> Any:
 
 
 def paper_systems(
-    size: int, k: int, config: Any, net_params: Any
+    size: int, k: int, config: Any, net_params: Any, readings: dict[str, str] | None = None
 ) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
     """The paper's four systems at one size (Fig. 4): greedy-1, rl-1 (the trained local planner
-    of ``config`` with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with rendez-vous)."""
-    one, many = swarm_env(config, size, 1), swarm_env(config, size, k)
+    of ``config`` with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with rendez-vous),
+    in the swarm rules' ``readings`` (``swarm_env``)."""
+    one, many = swarm_env(config, size, 1, readings), swarm_env(config, size, k, readings)
     return {
         "greedy-1": (one, policies.greedy_policy),
         "rl-1": (one, policies.trained(config, net_params, one)),

@@ -311,6 +311,9 @@ class ReferenceSwarm:
         comm_range=10.0,
         coverage=0.8,
         max_rounds=2000,
+        new_squares="swarm",
+        step_cost="total",
+        stop="swarm",
     ):
         self.truth = np.asarray(truth).copy()
         self.k = len(starts)
@@ -322,6 +325,7 @@ class ReferenceSwarm:
             coverage,
             max_rounds,
         )
+        self.readings = (new_squares, step_cost, stop)
         self.pos = [(int(r), int(c)) for r, c in starts]
         self.maps = [lidar_scan(self.truth, p) for p in self.pos]
         self.visited: list[list] = [[] for _ in range(self.k)]
@@ -331,18 +335,35 @@ class ReferenceSwarm:
         self.round = 0
         self.metrics = {
             name: [0] * self.k
-            for name in ("reward", "steps", "decisions", "global_calls", "fallbacks", "infeasible")
+            for name in (
+                "reward",
+                "steps",
+                "decisions",
+                "global_calls",
+                "fallbacks",
+                "infeasible",
+                "new_squares",
+                "new_own",
+            )
         }
 
     def coverage(self) -> float:
         free = self.truth == FREE
         return float((free & (self.swarm != UNKNOWN)).sum() / free.sum())
 
-    def explored(self) -> bool:
-        """known >= threshold * total, in float32 as the JAX environment compares."""
+    def explored(self, grid=None) -> bool:
+        """``grid`` (default: the swarm map) knows >= threshold * total FREE cells, in float32
+        as the JAX environment compares."""
         free = self.truth == FREE
-        known = np.float32((free & (self.swarm != UNKNOWN)).sum())
+        grid = self.swarm if grid is None else grid
+        known = np.float32((free & (grid != UNKNOWN)).sum())
         return bool(known >= np.float32(self.threshold) * np.float32(free.sum()))
+
+    def ended(self) -> bool:
+        """The stop reading: the swarm map, or every agent's own map, is explored."""
+        if self.readings[2] == "own":
+            return all(self.explored(m) for m in self.maps)
+        return self.explored()
 
     def rendezvous(self):
         pos = np.array(self.pos, float)
@@ -353,16 +374,19 @@ class ReferenceSwarm:
                     self.maps[i] = np.maximum(self.maps[i], old[j])
 
     def walk(self, i, path) -> int:
+        """Cells new to the swarm map (``self.new_own``: to agent i's own map)."""
         steps = len(path) - 1
+        own_before = int((self.maps[i] != UNKNOWN).sum())
         for s in range(1, steps + 1):
             if s % self.stride == 0 or s == steps:
                 lidar_reveal(self.maps[i], self.truth, path[s])
+        self.new_own = int((self.maps[i] != UNKNOWN).sum()) - own_before
         before = int((self.swarm != UNKNOWN).sum())
         self.swarm = np.maximum(self.swarm, self.maps[i])
         return int((self.swarm != UNKNOWN).sum()) - before
 
     def turn(self, i, action) -> float:
-        if self.explored():
+        if self.explored(self.maps[i] if self.readings[2] == "own" else None):
             return 0.0
         plan = ReferencePlan(self.maps[i], self.pos[i], self.window, self.per_side, self.box, self.bound)
         greedy = action < 0
@@ -392,16 +416,20 @@ class ReferenceSwarm:
         self.pos[i] = path[-1]
         self.last_new[i] = new
         self.rendezvous()
-        reward = float(new - steps)
-        self.metrics["reward"][i] += reward
+        makespan = max(self.metrics["steps"])
         self.metrics["steps"][i] += steps
+        cost = max(self.metrics["steps"]) - makespan if self.readings[1] == "makespan" else steps
+        reward = float((self.new_own if self.readings[0] == "own" else new) - cost)
+        self.metrics["reward"][i] += reward
+        self.metrics["new_squares"][i] += new
+        self.metrics["new_own"][i] += self.new_own
         self.metrics["decisions"][i] += 1
         return reward
 
     def play_round(self, actions):
         rewards = [self.turn(i, int(a)) for i, a in enumerate(actions)]
         self.round += 1
-        terminated = self.explored()
+        terminated = self.ended()
         return rewards, terminated, (not terminated) and self.round >= self.max_rounds
 
 

@@ -27,6 +27,8 @@ def episode_metrics(state: EnvState, terminated: jax.Array) -> dict[str, jax.Arr
         "global_calls": m.global_calls.sum(),
         "fallbacks": m.fallbacks.sum(),
         "infeasible": m.infeasible.sum(),
+        "new_squares": m.new_squares.sum(),  # cells new to the swarm map, summed over moves
+        "new_own": m.new_own.sum(),  # cells new to the mover's own map, summed over moves
         "rounds": state.round,
         "known_cells": jnp.sum(state.swarm_map != 0),
         "coverage": state.free_known / jnp.maximum(state.free_total, 1),  # tracked by the env

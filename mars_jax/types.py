@@ -12,6 +12,9 @@ from flax import struct
 
 from mars_jax import lidar, maps, maze, observations
 
+# The swarm rules' readings (``EnvConfig``): the first choice of each is SPEC's.
+READINGS = {"new_squares": ("swarm", "own"), "step_cost": ("total", "makespan"), "stop": ("swarm", "own")}
+
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
@@ -28,6 +31,16 @@ class EnvConfig:
     observation: what ``observe`` returns, one of ``observations.KINDS`` (``"map"``, the
     paper's local map; ``"distance"``, the map with a BFS path-length channel; ``"features"``,
     per-cluster planner features).
+
+    Readings of the swarm's rules (``SwarmEnv``; with one agent every reading coincides):
+    new_squares: Eq. 1's new squares are new to the swarm map U (``"swarm"``, SPEC) or to the
+    agent's own map G_i (``"own"``); step_cost: Eq. 1's steps are each agent's own
+    (``"total"``, SPEC: the swarm pays every step) or the growth of the swarm's makespan that the
+    move causes (``"makespan"``: the swarm's reward is its new squares minus the most any agent
+    walked); stop: the maze ends when U reaches the coverage (``"swarm"``, SPEC) or each agent
+    stops when its own G_i does and the maze ends when all have (``"own"``). The first two change
+    only what a move earns, not what the agents do (the loop check keeps counting new squares
+    in U), so one rollout gives every reward reading (``Metrics.new_squares``, ``new_own``).
     """
 
     size: int = 50
@@ -45,6 +58,9 @@ class EnvConfig:
     loop_memory: int = 32
     train: bool = True
     observation: str = "map"
+    new_squares: str = "swarm"
+    step_cost: str = "total"
+    stop: str = "swarm"
 
     def __post_init__(self):
         maze.lattice(self.size, self.width, self.thickness)  # raises ValueError naming the problem
@@ -62,6 +78,13 @@ class EnvConfig:
             ),
             (self.path_bound >= 1, f"path_bound must be at least 1, got {self.path_bound}"),
             (self.loop_memory >= 1, f"loop_memory must be at least 1, got {self.loop_memory}"),
+        ]
+        checks += [
+            (
+                getattr(self, name) in choices,
+                f"{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}",
+            )
+            for name, choices in READINGS.items()
         ]
         for ok, message in checks:
             if not ok:
@@ -137,6 +160,8 @@ class Metrics:
     global_calls: chex.Array
     fallbacks: chex.Array
     infeasible: chex.Array
+    new_squares: chex.Array  # cells the agent's moves made known in the swarm map U
+    new_own: chex.Array  # cells its moves made known in its own map G_i (not counting rendez-vous)
 
 
 @struct.dataclass
@@ -173,4 +198,4 @@ def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentSta
 
 def zero_metrics(k: int) -> Metrics:
     zi = jnp.zeros(k, jnp.int32)
-    return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi)
+    return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi, zi, zi)

@@ -134,3 +134,39 @@ def test_ablation_summary_and_commands(tmp_path, capsys):
     summary = json.loads((out / "ablation.json").read_text())
     assert [r["test_ratio"] for r in summary["default"]] == [0.96, 0.94]
     assert [r["test_ratio"] for r in summary["map"]] == [0.79]
+
+
+def test_readings_table_ratios_and_orderings_by_hand(tmp_path):
+    """benchmarks/readings.py's table from a hand-made payload: ratios to greedy-1 and the two
+    ordering checks (--table-only rewrites the table from the JSON)."""
+    from benchmarks import readings
+
+    total = {"greedy-1": 100.0, "greedy-2": 90.0, "MARS-1": 100.0, "MARS-2": 80.0}  # steps: every agent's
+    makespan = {"greedy-1": 100.0, "greedy-2": 300.0, "MARS-1": 100.0, "MARS-2": 200.0}  # steps: makespan
+    run = {}
+    for name in total:
+        row = {f"reward {sq}/total": total[name] for sq in ("swarm", "own")}
+        row.update({f"reward {sq}/makespan": makespan[name] for sq in ("swarm", "own")})
+        run.update({f"{name}@10.0": row, f"{name}@inf": row})
+    out = tmp_path / "readings.json"
+    out.write_text(json.dumps({"k": 2, "wall_s": 1.0, "runs": {"50/swarm": run, "50/own": run}}))
+    assert readings.main(["--out", str(out), "--table-only"]) == 0
+    rows = json.loads(out.read_text())["table"]
+    assert len(rows) == 16
+    for row in rows:
+        cell = row["sizes"]["50"]
+        if row["steps"] == "total":
+            assert (cell["greedy-k/greedy-1"], cell["MARS-k/greedy-1"]) == (0.9, 0.8)
+            assert cell["MARS sweep"] == [1.0, 0.8]
+            assert not row["more agents, more reward"] and not row["paper ordering"]
+        else:  # greedy-2 3.0 > MARS-2 2.0 > greedy-1, MARS grows with k
+            assert (cell["greedy-k/greedy-1"], cell["MARS-k/greedy-1"], cell["MARS-k/greedy-k"]) == (
+                3.0,
+                2.0,
+                2 / 3,
+            )
+            assert row["more agents, more reward"] and row["paper ordering"]
+    table = (tmp_path / "readings.md").read_text()
+    assert table.count("\n") == 18
+    assert "| swarm | total | 10 | swarm | 0.90 | 0.80 | 0.89 | 1.00 0.80 | no | no |" in table
+    assert "| own | makespan | inf | own | 3.00 | 2.00 | 0.67 | 1.00 2.00 | **yes** | **yes** |" in table

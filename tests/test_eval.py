@@ -26,9 +26,11 @@ MODEL = ROOT / "checkpoints" / "default"
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     """One real run: size 15, 3 mazes, k = 1 (so greedy-k must equal greedy-1), a sweep to k = 2
-    and one rendered maze per system."""
+    and one rendered maze per system, in two of the swarm rules' other readings (with one agent
+    every reading coincides; MARS-2 shows that they reach the env)."""
     out = tmp_path_factory.mktemp("eval") / "out"
     argv = ["--sizes", "15", "--episodes", "3", "--agents", "1", "--k-sweep", "1,2", "--render", "1"]
+    argv += ["--new-squares", "own", "--comm-range", "2.5"]
     rc = eval_cli.main([*argv, "--checkpoint", str(MODEL), "--out", str(out), "--no-progress"])
     return rc, out
 
@@ -48,8 +50,25 @@ def test_run_writes_results_figures_and_renders(small_run):
     for name in ("fig4a_reward.png", "fig4b_time.png", "fig4c_agents.png"):
         assert Image.open(out / name).format == "PNG"
     rows = (out / "results.csv").read_text().splitlines()
-    assert rows[0] == "size,system,agents,metric,mean,ci95" and len(rows) == 1 + 7 * 10
-    assert "MARS-1 / greedy-1 reward" in (out / "claims.md").read_text()
+    assert rows[0] == "size,system,agents,metric,mean,ci95"
+    assert len(rows) == 1 + 7 * (len(evaluation.METRICS) + 2)
+    claims = (out / "claims.md").read_text()
+    assert "MARS-1 / greedy-1 reward" in claims
+    assert claims.startswith(
+        "Readings: new squares: own, steps: total, communication range: 2.5, stop: swarm"
+    )
+    assert payload["readings"] == {
+        "new_squares": "own",
+        "step_cost": "total",
+        "comm_range": 2.5,
+        "stop": "swarm",
+    }
+    mars2 = payload["k_sweep"]["15"]["2"]["metrics"]  # own-map new squares minus every step
+    assert mars2["reward"]["mean"] == pytest.approx(mars2["new_own"]["mean"] - mars2["steps"]["mean"])
+    assert (
+        mars2["new_own"]["mean"] > mars2["new_squares"]["mean"]
+    )  # unlimited range: equal (maps always merged)
+    assert eval_cli.json_number(float("inf")) == "inf" and eval_cli.json_number(2.5) == 2.5  # strict JSON
     for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1"):
         gif = Image.open(out / "render" / f"L15_{name}_0.gif")
         assert gif.format == "GIF" and gif.n_frames >= 1 and gif.size[1] == 15 * 3 + 14
@@ -97,6 +116,26 @@ def test_corridor_metrics_equal_the_hand_count():
     assert m["global_calls"] == 0 and m["fallbacks"] == 0 and m["coverage"] == 1.0 and m["terminated"]
     assert m["known_cells"] == (known != maps.UNKNOWN).sum()
     assert m["reward"] == (known != maps.UNKNOWN).sum() - (start != maps.UNKNOWN).sum() - 4
+
+
+def test_reward_readings_from_one_rollout_equal_each_readings_rollout():
+    """``evaluation.reward_readings`` derives every reading of Eq. 1 from one rollout (they change
+    what a move earns, not the play): equal to rolling out in each reading."""
+    params = EnvParams(max_rounds=300)
+    key = jax.random.key(3)
+    run = lambda env: {  # noqa: E731
+        k: np.asarray(v)
+        for k, v in rollout.rollout(env, rollout.new_mazes(env, key, 3, params), params).items()
+    }
+    spec = run(SwarmEnv(size=21, num_agents=3))
+    derived = evaluation.reward_readings(spec)
+    np.testing.assert_array_equal(derived["swarm/total"], spec["reward"])
+    for squares in ("swarm", "own"):
+        for cost in ("total", "makespan"):
+            other = run(SwarmEnv(size=21, num_agents=3, new_squares=squares, step_cost=cost))
+            np.testing.assert_array_equal(other["steps"], spec["steps"])  # the same play
+            np.testing.assert_array_equal(other["reward"], derived[f"{squares}/{cost}"])
+    assert (derived["own/makespan"] > derived["swarm/total"]).all()
 
 
 def test_summary_and_claims_by_hand():
@@ -157,6 +196,9 @@ CASES = {
     "one episode": (["--episodes", "1"], "--episodes must be at least 2"),
     "bad sweep": (["--k-sweep", "0,2"], "--k-sweep values must be at least 1"),
     "bad coverage": (["--coverage", "1.5"], "--coverage must be in (0, 1]"),
+    "negative range": (["--comm-range", "-1"], "--comm-range must be at least 0"),
+    "nan range": (["--comm-range", "nan"], "--comm-range must be at least 0"),
+    "unknown reading": (["--stop", "everyone"], "argument --stop: invalid choice: 'everyone'"),
     "too many renders": (["--episodes", "4", "--render", "5"], "--render must be between 0 and --episodes"),
     "unknown flag": (["--agentz", "3"], "unrecognized arguments: --agentz"),
     "not an int": (["--episodes", "many"], "invalid int value"),

@@ -8,17 +8,28 @@ import pytest
 from mars_jax import reference
 from mars_jax.env import ExplorationEnv, SwarmEnv
 
+# The swarm rules' other readings (EnvConfig.new_squares / step_cost / stop, EnvParams.comm_range).
+OTHER_READINGS = dict(new_squares="own", step_cost="makespan", stop="own")
 
-@pytest.mark.parametrize("size,k,loops", [(101, 1, 0.0), (31, 5, 0.2)])
-def test_swarm_matches_reference_round_by_round(size, k, loops):
-    env = SwarmEnv(size=size, num_agents=k)
-    params = env.default_params.replace(loop_fraction=loops)
+
+@pytest.mark.parametrize(
+    "size,k,loops,readings",
+    [(101, 1, 0.0, {}), (31, 5, 0.2, {}), (31, 3, 0.2, {**OTHER_READINGS, "comm_range": 4.0})],
+    ids=["101-k1", "31-k5", "31-k3-other-readings"],
+)
+def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
+    readings = dict(readings)
+    comm_range = readings.pop("comm_range", 10.0)
+    env = SwarmEnv(size=size, num_agents=k, **readings)
+    params = env.default_params.replace(loop_fraction=loops, comm_range=comm_range)
     step = jax.jit(env.play_round)
     rng = np.random.default_rng(size + k)
     global_calls = 0
     for episode in range(2):
         state = env.new_maze(jax.random.key(100 * k + episode), params)
-        ref = reference.ReferenceSwarm(np.asarray(state.truth), np.asarray(state.agents.pos))
+        ref = reference.ReferenceSwarm(
+            np.asarray(state.truth), np.asarray(state.agents.pos), comm_range=comm_range, **readings
+        )
         np.testing.assert_array_equal(np.stack(ref.maps), np.asarray(state.agents.map))
         for t in range(400 if size > 45 else 60):
             # Mostly the greedy planner (so the maze gets explored), sometimes a random cluster.
