@@ -2,6 +2,7 @@
 
     python eval.py --sizes 50,100,200                     # 32 mazes per size, k = 5, the shipped model
     python eval.py --sizes 50 --episodes 128 --k-sweep 1,2,3,5,8 --render 2 --out results/l50
+    python eval.py --sizes 50 --step-cost makespan --new-squares own    # another reading of Eq. 1
 
 Every system plays the same mazes from the same start cells (agent i of every system starts on
 the same cell), batched over episodes in one jitted ``lax.while_loop`` per system. Written to
@@ -9,6 +10,8 @@ the same cell), batched over episodes in one jitted ``lax.while_loop`` per syste
 ratios beside the paper's), fig4a_reward.png, fig4b_time.png, fig4c_agents.png and, with
 ``--render N``, a PNG and a GIF of the first N mazes per system and size. results.json is
 rewritten after every system, so an interrupted run (Ctrl-C) keeps every system that finished.
+``--new-squares`` / ``--step-cost`` / ``--comm-range`` / ``--stop`` choose other readings of the
+paper's swarm rules (SPEC's are the defaults; claims.md names the run's).
 """
 
 from __future__ import annotations
