@@ -7,13 +7,21 @@ JAX: ``jit(vmap(SwarmEnv.play_round))`` on fresh mazes, ``--rounds`` rounds afte
 call (compilation excluded), median of repeats. Reference: ``mars_jax.reference.ReferenceSwarm``
 on the first mazes of the same batch, the same rounds. Decisions are counted from the agents'
 metrics (an agent that has finished its maze stops deciding). JSON to benchmarks/results/.
+
+``--baseline REV`` also runs this script of git revision REV (its own ``mars_jax``, exported
+with ``git archive`` to a temporary directory) on the same settings, one after the other in the
+same run, and reports the JAX rate of this tree over REV's beside the reference ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -62,6 +70,33 @@ def reference_rate(states, k: int, rounds: int, count: int) -> float:
         total_time += time.perf_counter() - start
         total_decisions += sum(ref.metrics["decisions"])
     return total_decisions / total_time
+
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def baseline_rates(rev: str, args: argparse.Namespace) -> dict[tuple[int, int, int], float]:
+    """JAX decisions/s of revision ``rev`` of this benchmark (and of the library) on ``args``'s
+    settings, keyed by (size, agents, envs); run in a subprocess from a ``git archive`` export."""
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+        out = Path(tmp) / "baseline.json"
+        cmd = [
+            sys.executable,
+            "benchmarks/env_throughput.py",
+            "--sizes",
+            args.sizes,
+            "--num-envs",
+            args.num_envs,
+        ]
+        cmd += ["--agents", args.agents, "--rounds", str(args.rounds), "--repeats", str(args.repeats)]
+        cmd += ["--reference-mazes", "1", "--seed", str(args.seed), "--out", str(out)]
+        print(f"baseline {rev}: {' '.join(cmd[1:])}", flush=True)
+        env = {**os.environ, "PYTHONPATH": tmp}
+        subprocess.run(cmd, cwd=tmp, env=env, check=True, stdout=subprocess.DEVNULL)
+        rows = json.loads(out.read_text())["rows"]
+    return {(r["size"], r["agents"], r["num_envs"]): r["jax_dps"] for r in rows}
 
 
 def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
@@ -120,6 +155,7 @@ def main(argv=None) -> int:
     parser.add_argument("--profile", action="store_true", help="also time the parts of a round")
     parser.add_argument("--profile-size", type=int, default=100)
     parser.add_argument("--profile-envs", type=int, default=512)
+    parser.add_argument("--baseline", metavar="REV", help="also run git revision REV's JAX side by side")
     args = parser.parse_args(argv)
     try:
         sizes = parse_ints(args.sizes, "--sizes", maze.MIN_SIZE)
@@ -130,7 +166,17 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"env_throughput.py: error: {err}", file=sys.stderr)
         return 2
+    if args.baseline:
+        try:
+            subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", f"{args.baseline}^{{commit}}"],
+                           capture_output=True, check=True)  # fmt: skip
+        except subprocess.CalledProcessError:
+            print(
+                f"env_throughput.py: error: --baseline {args.baseline} is not a git revision", file=sys.stderr
+            )
+            return 2
     info = machine()
+    base = baseline_rates(args.baseline, args) if args.baseline else {}
     print(f"env throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
     rows = []
     for size in sizes:
@@ -150,6 +196,12 @@ def main(argv=None) -> int:
                     reference_dps=ref_rate,
                     speedup=rate / ref_rate,
                 )
+                if (size, k, n) in base:
+                    row.update(
+                        baseline=args.baseline,
+                        baseline_dps=base[size, k, n],
+                        vs_baseline=rate / base[size, k, n],
+                    )
                 rows.append(row)
                 # Written after every row: an interrupted run keeps what it measured.
                 write_json(
@@ -159,7 +211,8 @@ def main(argv=None) -> int:
                 msg = (
                     f"  L={size:<4} k={k} envs={n:<5} jax {rate:10.0f} dec/s  reference {ref_rate:8.0f} dec/s"
                 )
-                print(f"{msg}  x{rate / ref_rate:6.1f}", flush=True)
+                extra = f"  ({row['vs_baseline']:.2f}x {args.baseline})" if "vs_baseline" in row else ""
+                print(f"{msg}  x{rate / ref_rate:6.1f}{extra}", flush=True)
     cols = [
         ("size", "L"),
         ("agents", "k"),
@@ -168,6 +221,8 @@ def main(argv=None) -> int:
         ("reference_dps", "reference decisions/s"),
         ("speedup", "speed-up"),
     ]
+    if base:
+        cols += [("baseline_dps", f"{args.baseline} decisions/s"), ("vs_baseline", f"vs {args.baseline}")]
     print()
     print(markdown_table(rows, cols))
     path = write_json(

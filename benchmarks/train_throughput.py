@@ -126,18 +126,35 @@ def network_comparison(cfg: dqn.DQNConfig, num_envs: int, repeats: int) -> list[
     return rows
 
 
+def time_donated(fn, state, repeats: int):
+    """Median wall time (s) of ``state = fn(state)[0]`` (``fn`` donates its argument) after a
+    warm-up call; returns it and the last state."""
+    import statistics
+    import time
+
+    state = jax.block_until_ready(fn(state)[0])
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        state = jax.block_until_ready(fn(state)[0])
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), state
+
+
 def trainer_row(cfg: dqn.DQNConfig, repeats: int) -> dict:
     """Time a collect-only iteration of the real trainer and one with 8 gradient steps; a
     gradient step costs an eighth of the difference (8 steps keep it above the timing noise)."""
     collect_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=0)
     learn_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=8, learning_starts=0)
     state = jax.jit(dqn.make_init(collect_cfg))(jax.random.key(0))
-    collect = jax.jit(dqn.make_iteration(collect_cfg))
+    # The state is donated, as in training (one ``lax.scan`` over iterations): without it every
+    # call would copy the replay buffer (hundreds of MB) into a fresh output.
+    collect = jax.jit(dqn.make_iteration(collect_cfg), donate_argnums=0)
+    full = jax.jit(dqn.make_iteration(learn_cfg), donate_argnums=0)
     for _ in range(3):  # a few steps into the mazes
         state, _ = collect(state)
-    t_collect = time_jax(collect, state, repeats=repeats)
-    full = jax.jit(dqn.make_iteration(learn_cfg))
-    t_full = time_jax(full, state, repeats=repeats)
+    t_collect, state = time_donated(collect, state, repeats)
+    t_full, state = time_donated(full, state, repeats)
     t_learn = max(t_full - t_collect, 1e-9) / 8
     return dict(
         num_envs=cfg.num_envs,

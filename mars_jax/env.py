@@ -252,7 +252,11 @@ class SwarmEnv(_Base):
             return s, rewards.at[i].set(r)
 
         k = self.cfg.num_agents
-        state, rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
+        if k == 1:  # a static index: the agent's arrays are updated in place, not sliced and set
+            state, reward = self.turn(state, 0, actions[0], params)
+            rewards = reward[None]
+        else:
+            state, rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
         state = state.replace(round=state.round + 1)
         terminated = self.ended(state, params)
         truncated = ~terminated & (state.round >= params.max_rounds)
@@ -289,9 +293,10 @@ class ExplorationEnv(_Base):
     evaluation reward. Reaching ``params.coverage`` ends the maze (``terminated``) and a new
     maze follows; ``params.max_rounds`` decisions in one maze truncate it (``truncated``).
 
-    The state carries the local plan of the next decision (``EnvState.plan``), made once per
-    transition and used by the step, the observation and the masks; a state edited by hand
-    needs ``with_plan``. With ``train=False`` the step follows Algorithm 1 instead (fallbacks,
+    The state carries the local plan of the next decision (``EnvState.plan``): the plan after
+    the move, made again only where the global planner moved the agent on or a new maze began
+    (``planners.replan``), and used by the step, the observation and the masks; a state edited
+    by hand needs ``with_plan``. With ``train=False`` the step follows Algorithm 1 instead (fallbacks,
     as ``SwarmEnv``; no plan is carried). Observations are float32[*observation_shape];
     rewards and flags are scalars. ``info["final_observation"]`` / ``info["final_mask"]`` are
     s' of the transition and its ``frontier_mask`` (``info["final_greedy_action"]``: the greedy
@@ -387,7 +392,10 @@ class ExplorationEnv(_Base):
         state = jax.tree_util.tree_map(
             lambda a, b: jnp.where(maze_done, a, b), fresh, state.replace(plan=None)
         )
-        state = self.with_plan(state)  # the next decision's plan: one more BFS per transition
+        # The next decision's plan: the one after the move, unless the global planner moved the
+        # agent on or a new maze began (only those items plan again: planners.replan).
+        plan = planners.replan(dead_end | maze_done, state.agents.map[0], state.agents.pos[0], moved, cfg)
+        state = state.replace(plan=jax.tree_util.tree_map(lambda x: x[None], plan))
         obs = self.observe(state)[0]
         go_on = charge & dead_end & ~maze_done  # s' is the next decision
         info = {

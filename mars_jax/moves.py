@@ -7,6 +7,7 @@ in the swarm map during the move.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -43,39 +44,106 @@ def walk(
     A cell the agent has scanned from before cannot show it anything new, so only the other
     scan cells are scanned (exactly the same maps, fewer scans). ``count_own`` (static) also
     counts the cells new to the agent's own map (with one agent G_i is U and the two agree).
+
+    Under ``jax.vmap`` a batching rule walks the whole batch at once without per-item selects
+    of the maps (a vmapped ``while_loop`` would copy every map at every scan): the items are
+    sorted by their number of scans, and after each halving of the items still scanning the
+    loop goes on over that shorter prefix only, so the batch does not pay its longest walk for
+    every item. Scans patch the maps in place; no step touches a whole map.
     """
-    n = path.shape[0]
+    args = (truth, agent_map, scanned, swarm_map, path, jnp.asarray(steps, jnp.int32))
+    return _walk_fn(cfg, count_own)(*args)
+
+
+@functools.cache
+def _walk_fn(cfg: EnvConfig, count_own: bool):
+    @jax.custom_batching.custom_vmap
+    def single(*args):
+        return jax.tree_util.tree_map(lambda x: x[0], _walk_batch(*(a[None] for a in args), cfg, count_own))
+
+    @single.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(args, in_batched)]
+        out = _walk_batch(*args, cfg, count_own)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return single
+
+
+MIN_TIER = 8  # the walk's shortest item prefix (``walk``'s batching rule)
+
+
+def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfig, count_own: bool) -> Walk:
+    """``walk`` over a leading batch axis B (every argument batched)."""
+    b, n = path.shape[:2]
+    items = jnp.arange(b)
     idx = jnp.arange(n)
+    steps = steps[:, None]
     stops = (idx >= 1) & (idx <= steps) & ((idx % cfg.scan_stride == 0) | (idx == steps))
-    todo = stops & ~scanned[path[:, 0], path[:, 1]]
-    rank = jnp.cumsum(todo) - 1
-    order = jnp.zeros(n, jnp.int32).at[jnp.where(todo, rank, n)].set(idx, mode="drop")
+    todo = stops & ~scanned[items[:, None], path[..., 0], path[..., 1]]
+    rank = jnp.cumsum(todo, axis=1) - 1
+    order = jnp.zeros((b, n), jnp.int32).at[items[:, None], jnp.where(todo, rank, n)].set(idx, mode="drop")
+    count = jnp.sum(todo, axis=1, dtype=jnp.int32)
+    perm = jnp.argsort(-count, stable=True).astype(jnp.int32)  # most scans first
+    desc = count[perm]
     radius = lidar.ray_table(cfg.num_rays, cfg.lidar_range).radius
+    side = 2 * radius + 1
 
     def fresh_in(grid, codes, cell):
-        before = maps.crop(grid, cell, 2 * radius + 1, maps.WALL)  # off the grid: not new
+        before = maps.crop(grid, cell, side, maps.WALL)  # off the grid: not new
         return (codes != maps.UNKNOWN) & (before == maps.UNKNOWN)
 
-    def body(s):
-        j, agent_map, swarm_map, new, new_free, new_own = s
-        cell = path[order[j]]
-        codes = lidar.scan_patch(truth, cell, cfg.num_rays, cfg.lidar_range)
-        fresh = fresh_in(swarm_map, codes, cell)
-        new = new + jnp.sum(fresh, dtype=jnp.int32)
-        new_free = new_free + jnp.sum(fresh & (codes == maps.FREE), dtype=jnp.int32)
-        if count_own:
-            new_own = new_own + jnp.sum(fresh_in(agent_map, codes, cell), dtype=jnp.int32)
-        agent_map = lidar.merge_patch(agent_map, codes, cell)
-        swarm_map = lidar.merge_patch(swarm_map, codes, cell)
-        return j + 1, agent_map, swarm_map, new, new_free, new_own
+    def tier(m: int, end: jax.Array):
+        """Scans j (from the carry's) up to ``end`` of the ``m`` items with the most scans."""
+        who = perm[:m]
+        left = desc[:m]
 
-    zero = jnp.int32(0)
-    count = jnp.sum(todo)
-    _, agent_map, swarm_map, new, new_free, new_own = jax.lax.while_loop(
-        lambda s: s[0] < count, body, (zero, agent_map, swarm_map, zero, zero, zero)
-    )
-    scanned = scanned.at[path[:, 0], path[:, 1]].max(stops)
+        def body(s):
+            j, agent_map, swarm_map, new, new_free, new_own = s
+            cell = path[who, order[who, j]]  # [m, 2]
+            codes = jax.vmap(lidar.scan_patch, in_axes=(0, 0, None, None))(
+                truth[who], cell, cfg.num_rays, cfg.lidar_range
+            )
+            codes = jnp.where((j < left)[:, None, None], codes, maps.UNKNOWN)  # done: merge nothing
+            fresh = jax.vmap(fresh_in)(swarm_map[who], codes, cell)
+            new = new.at[who].add(jnp.sum(fresh, axis=(1, 2), dtype=jnp.int32))
+            free = fresh & (codes == maps.FREE)
+            new_free = new_free.at[who].add(jnp.sum(free, axis=(1, 2), dtype=jnp.int32))
+            if count_own:
+                own = jax.vmap(fresh_in)(agent_map[who], codes, cell)
+                new_own = new_own.at[who].add(jnp.sum(own, axis=(1, 2), dtype=jnp.int32))
+            agent_map = _merge_rows(agent_map, who, codes, cell)
+            swarm_map = _merge_rows(swarm_map, who, codes, cell)
+            return j + 1, agent_map, swarm_map, new, new_free, new_own
+
+        return lambda s: jax.lax.while_loop(lambda s: s[0] < end, body, s)
+
+    sizes = [b]
+    while sizes[-1] // 2 >= MIN_TIER:
+        sizes.append(sizes[-1] // 2)
+    zero = jnp.zeros(b, jnp.int32)
+    state = (jnp.int32(0), agent_map, swarm_map, zero, zero, zero)
+    for t, m in enumerate(sizes):
+        # Tier m serves the scans at which at most m items still scan: it ends where the
+        # (next tier's size)-th item has no scan left.
+        end = desc[sizes[t + 1]] if t + 1 < len(sizes) else desc[0]
+        state = tier(m, end)(state)
+    _, agent_map, swarm_map, new, new_free, new_own = state
+    scanned = scanned.at[items[:, None], path[..., 0], path[..., 1]].max(stops)
     return Walk(agent_map, scanned, swarm_map, new, new_free, new_own if count_own else new)
+
+
+def _merge_rows(grids: jax.Array, who: jax.Array, codes: jax.Array, cells: jax.Array) -> jax.Array:
+    """``lidar.merge_patch`` of patch ``codes[i]`` at ``cells[i]`` into ``grids[who[i]]``
+    (grids int8[B, L, L]), in place; off-grid cells drop."""
+    _, h, w = grids.shape
+    radius = codes.shape[1] // 2
+    offs = jnp.arange(codes.shape[1]) - radius
+    rows = cells[:, 0, None] + offs  # [m, P]
+    cols = cells[:, 1, None] + offs
+    rows = jnp.where((rows >= 0) & (rows < h), rows, h)  # h is out of bounds: dropped
+    cols = jnp.where((cols >= 0) & (cols < w), cols, w)
+    return grids.at[who[:, None, None], rows[:, :, None], cols[:, None, :]].max(codes, mode="drop")
 
 
 def reward(feasible: jax.Array, new_squares: jax.Array, steps: jax.Array, params: EnvParams) -> jax.Array:
@@ -92,5 +160,7 @@ def in_range(pos: jax.Array, comm_range: jax.Array) -> jax.Array:
 def rendezvous(agent_maps: jax.Array, pos: jax.Array, comm_range: jax.Array) -> jax.Array:
     """Every pair within range merges maps: agent i gets the union of the maps of all agents
     within range of it (maps int8[k, L, L] as they were before this exchange)."""
+    if agent_maps.shape[0] == 1:  # one agent: nothing to exchange
+        return agent_maps
     near = in_range(pos, comm_range)
     return jnp.max(jnp.where(near[:, :, None, None], agent_maps[None], maps.UNKNOWN), axis=1)

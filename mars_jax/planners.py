@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mars_jax import maps, paths
+from mars_jax import batching, maps, paths
 from mars_jax.types import AgentState, EnvConfig
 
 
@@ -87,13 +87,27 @@ def greedy_global(grid: jax.Array, pos: jax.Array, cfg: EnvConfig):
     """Path to the nearest frontier cell of the agent's whole map (BFS distance).
 
     Returns (path int32[max_path + 1, 2], steps int32, found bool). A path longer than
-    ``cfg.max_path`` is cut there: the agent walks that far and plans again.
+    ``cfg.max_path`` is cut there: the agent walks that far and plans again. A ``pos`` off the
+    grid (-1) asks for no search: (``pos`` repeated, 0, False). Under ``jax.vmap`` only the
+    items that search pay for the search (``batching.where_needed``): dead ends are rare.
     """
-    free = grid == maps.FREE
-    path, length, found = paths.nearest_path(
-        free, maps.frontier(grid), pos, cfg.size * cfg.size, cfg.max_path
-    )
-    return path, jnp.where(found, jnp.minimum(length, cfg.max_path), 0), found
+    pos = jnp.asarray(pos, jnp.int32)
+
+    def search(grid, pos):
+        free = grid == maps.FREE
+        path, length, found = paths.nearest_path(
+            free, maps.frontier(grid), pos, cfg.size * cfg.size, cfg.max_path
+        )
+        return path, jnp.where(found, jnp.minimum(length, cfg.max_path), 0), found
+
+    idle = (jnp.broadcast_to(pos, (cfg.max_path + 1, 2)), jnp.int32(0), jnp.bool_(False))
+    return batching.where_needed(search, jnp.all(pos >= 0), idle, grid, pos)
+
+
+def replan(need: jax.Array, grid: jax.Array, pos: jax.Array, plan: LocalPlan, cfg: EnvConfig) -> LocalPlan:
+    """``local_plan(grid, pos, cfg)`` where ``need``, else ``plan`` (under ``jax.vmap`` only the
+    items that need a new plan make one: ``batching.where_needed``)."""
+    return batching.where_needed(lambda g, p: local_plan(g, p, cfg), need, plan, grid, pos)
 
 
 def was_here(agent: AgentState, pos: jax.Array) -> jax.Array:

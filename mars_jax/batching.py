@@ -1,0 +1,59 @@
+"""Batch-level work skipping: compute a function only for the items of a ``vmap`` batch that need it.
+
+Under ``jax.vmap`` a per-item ``lax.cond`` becomes a select: both branches run for every item.
+``where_needed`` carries a batching rule instead, which looks at the whole batch once: nothing
+is computed when no item needs it, the needing items are gathered into a fraction of the batch
+when they fit, and the whole batch is computed otherwise. Results are exactly the per-item ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+COMPACT_FRACTION = 8  # the gathered branch holds batch // 8 items (at least 1)
+
+
+def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: Any) -> Any:
+    """``fn(*args)`` where ``need`` (bool), else ``fallback`` (a pytree shaped as ``fn``'s result).
+
+    Unbatched it computes ``fn`` and selects. Under ``jax.vmap`` only the items whose ``need``
+    is True pay for ``fn`` (see the module docstring); ``fn`` must be a per-item function.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def single(need, fallback, *args):
+        out = fn(*args)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(need, a, b), out, fallback)
+
+    @single.def_vmap
+    def _rule(axis_size, in_batched, need, fallback, *args):
+        def full(x, batched):
+            return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+
+        need, fallback, args = jax.tree_util.tree_map(
+            full, (need, fallback, tuple(args)), (in_batched[0], in_batched[1], tuple(in_batched[2:]))
+        )
+        cap = max(1, axis_size // COMPACT_FRACTION)
+        count = jnp.sum(need)
+
+        def gathered():
+            idx = jnp.nonzero(need, size=cap, fill_value=0)[0]
+            used = jnp.arange(cap) < count
+            out = jax.vmap(fn)(*jax.tree_util.tree_map(lambda x: x[idx], args))
+            at = jnp.where(used, idx, axis_size)  # unused slots drop
+            return jax.tree_util.tree_map(lambda base, o: base.at[at].set(o, mode="drop"), fallback, out)
+
+        def everyone():
+            out = jax.vmap(fn)(*args)
+            pick = lambda a, b: jnp.where(need.reshape(-1, *(1,) * (a.ndim - 1)), a, b)  # noqa: E731
+            return jax.tree_util.tree_map(pick, out, fallback)
+
+        branch = jnp.where(count == 0, 0, jnp.where(count <= cap, 1, 2))
+        out = jax.lax.switch(branch, [lambda: fallback, gathered, everyone])
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return single(need, fallback, *args)

@@ -1,0 +1,73 @@
+"""The batch-level rules of the walk and the global planner (``moves.walk``,
+``planners.greedy_global`` under ``jax.vmap``) give every item exactly its own result."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mars_jax import moves, planners, rollout
+from mars_jax.env import GREEDY, SwarmEnv
+
+B = 40  # items: the walk's tiers run 40, 20, 10 (MIN_TIER 8); the planner's compact branch holds 5
+
+
+@pytest.fixture(scope="module")
+def mid_exploration():
+    """40 mazes of 31x31, a few greedy rounds in: agents' maps, cells and local plans."""
+    env = SwarmEnv(size=31, num_agents=1)
+    params = env.default_params
+    states = rollout.new_mazes(env, jax.random.key(0), B, params)
+    play = jax.jit(jax.vmap(env.play_round, in_axes=(0, None, None)))
+    for _ in range(6):
+        states = play(states, jnp.array([GREEDY]), params)[0]
+    cfg = env.cfg
+    grid, pos = states.agents.map[:, 0], states.agents.pos[:, 0]
+    plans = jax.vmap(lambda g, p: planners.local_plan(g, p, cfg))(grid, pos)
+    return env, states, plans
+
+
+def walk_inputs(env, states, plans, rng):
+    """Paths to random feasible cluster goals (lengths spread over 0..bound), so the tiers differ."""
+    cfg = env.cfg
+    choice = np.array([rng.choice(np.flatnonzero(f)) for f in np.asarray(plans.feasible)])
+    goals = np.asarray(plans.goal)[np.arange(B), choice]
+    path, steps = jax.vmap(lambda pl, g: planners.local_path(pl, g, cfg))(plans, jnp.asarray(goals))
+    a = states.agents
+    return states.truth, a.map[:, 0], a.scanned[:, 0], states.swarm_map, path, steps
+
+
+@pytest.mark.parametrize("count_own", [False, True])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_batched_walk_equals_each_items_walk(mid_exploration, seed, count_own):
+    env, states, plans = mid_exploration
+    args = walk_inputs(env, states, plans, np.random.default_rng(seed))
+    assert len(set(np.asarray(args[-1]).tolist())) > 3  # walks of several lengths
+    # Another agent's map as the "own" map, so that own-map and swarm counts differ.
+    args = (args[0], jnp.roll(args[1], 1, axis=0), *args[2:])
+    walk = lambda *a: moves.walk(*a, env.cfg, count_own)  # noqa: E731
+    batched = jax.jit(jax.vmap(walk))(*args)
+    single = jax.jit(walk)
+    for i in range(B):
+        one = single(*(x[i] for x in args))
+        for name, got, want in zip(moves.Walk._fields, batched, one):
+            np.testing.assert_array_equal(np.asarray(got[i]), np.asarray(want), err_msg=f"item {i}: {name}")
+
+
+@pytest.mark.parametrize("searching", [0, 3, 5, 6, B], ids=lambda n: f"{n}-searching")
+def test_global_planner_unchanged_when_only_some_agents_search(mid_exploration, searching):
+    """No item, a few (gathered into an eighth of the batch), just over that, or all search."""
+    env, states, _ = mid_exploration
+    grid, pos = states.agents.map[:, 0], states.agents.pos[:, 0]
+    picked = np.zeros(B, bool)
+    picked[np.random.default_rng(searching).choice(B, searching, replace=False)] = True
+    source = jnp.where(jnp.asarray(picked)[:, None], pos, -1)
+    search = lambda g, p: planners.greedy_global(g, p, env.cfg)  # noqa: E731
+    batched = jax.jit(jax.vmap(search))(grid, source)
+    single = jax.jit(search)
+    for i in range(B):
+        one = single(grid[i], source[i])
+        for got, want in zip(batched, one):
+            np.testing.assert_array_equal(np.asarray(got[i]), np.asarray(want), err_msg=f"item {i}")
+    found = np.asarray(batched[2])
+    assert (found <= picked).all() and found[picked].any() == (searching > 0)
