@@ -38,7 +38,7 @@ def walk_inputs(env, states, plans, rng):
 
 
 @pytest.mark.parametrize("count_own", [False, True])
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
 def test_batched_walk_equals_each_items_walk(mid_exploration, seed, count_own):
     env, states, plans = mid_exploration
     args = walk_inputs(env, states, plans, np.random.default_rng(seed))

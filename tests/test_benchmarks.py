@@ -34,6 +34,8 @@ def test_env_throughput_benchmark_writes_json(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 1 and rows[0]["jax_dps"] > 0 and rows[0]["reference_dps"] > 0
     assert env_throughput.main(["--sizes", "abc", "--out", str(tmp_path / "x.json")]) == 2
+    bad = env_throughput.main(["--baseline", "no-such-revision", "--out", str(tmp_path / "y.json")])
+    assert bad == 2 and not (tmp_path / "y.json").exists()
 
 
 def test_train_throughput_benchmark_writes_json(tmp_path, capsys):

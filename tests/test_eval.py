@@ -120,7 +120,9 @@ def test_corridor_metrics_equal_the_hand_count():
 
 def test_reward_readings_from_one_rollout_equal_each_readings_rollout():
     """``evaluation.reward_readings`` derives every reading of Eq. 1 from one rollout (they change
-    what a move earns, not the play): equal to rolling out in each reading."""
+    what a move earns, not the play): equal to rolling out in SPEC's and in the other extreme
+    (own-map squares, makespan steps; the two switches act on separate terms of Eq. 1, and each
+    alone is pinned by hand in test_readings.py)."""
     params = EnvParams(max_rounds=300)
     key = jax.random.key(3)
     run = lambda env: {  # noqa: E731
@@ -130,11 +132,11 @@ def test_reward_readings_from_one_rollout_equal_each_readings_rollout():
     spec = run(SwarmEnv(size=21, num_agents=3))
     derived = evaluation.reward_readings(spec)
     np.testing.assert_array_equal(derived["swarm/total"], spec["reward"])
-    for squares in ("swarm", "own"):
-        for cost in ("total", "makespan"):
-            other = run(SwarmEnv(size=21, num_agents=3, new_squares=squares, step_cost=cost))
-            np.testing.assert_array_equal(other["steps"], spec["steps"])  # the same play
-            np.testing.assert_array_equal(other["reward"], derived[f"{squares}/{cost}"])
+    other = run(SwarmEnv(size=21, num_agents=3, new_squares="own", step_cost="makespan"))
+    np.testing.assert_array_equal(other["steps"], spec["steps"])  # the same play
+    np.testing.assert_array_equal(other["reward"], derived["own/makespan"])
+    np.testing.assert_array_equal(derived["own/total"], spec["new_own"] - spec["steps"])
+    np.testing.assert_array_equal(derived["swarm/makespan"], spec["new_squares"] - spec["makespan"])
     assert (derived["own/makespan"] > derived["swarm/total"]).all()
 
 
