@@ -225,9 +225,12 @@ def main(argv=None) -> int:
         cols += [("baseline_dps", f"{args.baseline} decisions/s"), ("vs_baseline", f"vs {args.baseline}")]
     print()
     print(markdown_table(rows, cols))
-    path = write_json(
-        args.out, {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
-    )
+    payload = {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
+    if args.profile:
+        payload["profile"] = profile_step(args.profile_size, args.profile_envs)
+        print(f"\nwhere a greedy-1 round goes (L={args.profile_size}, {args.profile_envs} envs):")
+        print(markdown_table(payload["profile"], [("part", "part"), ("ms", "ms per batch"), ("note", "")]))
+    path = write_json(args.out, payload)
     print(f"\nwrote {path}")
     return 0
 
