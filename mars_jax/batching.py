@@ -1,4 +1,5 @@
-"""Batch-level work skipping: compute a function only for the items of a ``vmap`` batch that need it.
+"""Batching rules: a per-item function whose ``vmap`` runs one batched computation
+(``whole_batch``), and one computed only for the items of a batch that need it (``where_needed``).
 
 Under ``jax.vmap`` a per-item ``lax.cond`` becomes a select: both branches run for every item.
 ``where_needed`` carries a batching rule instead, which looks at the whole batch once: nothing
@@ -15,6 +16,24 @@ import jax
 import jax.numpy as jnp
 
 COMPACT_FRACTION = 8  # the gathered branch holds batch // 8 items (at least 1)
+
+
+def whole_batch(core: Callable[..., Any]) -> Callable[..., Any]:
+    """Wrap ``core`` (array arguments with a leading batch axis -> a pytree of arrays with one)
+    as a per-item function whose ``jax.vmap`` calls ``core`` once on the whole batch (unbatched
+    arguments are broadcast); an unbatched call runs ``core`` on a batch of one."""
+
+    @jax.custom_batching.custom_vmap
+    def single(*args):
+        return jax.tree_util.tree_map(lambda x: x[0], core(*(a[None] for a in args)))
+
+    @single.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(args, in_batched)]
+        out = core(*args)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return single
 
 
 def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: Any) -> Any:

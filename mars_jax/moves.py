@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mars_jax import lidar, maps
+from mars_jax import batching, lidar, maps
 from mars_jax.types import EnvConfig, EnvParams
 
 
@@ -57,17 +57,7 @@ def walk(
 
 @functools.cache
 def _walk_fn(cfg: EnvConfig, count_own: bool):
-    @jax.custom_batching.custom_vmap
-    def single(*args):
-        return jax.tree_util.tree_map(lambda x: x[0], _walk_batch(*(a[None] for a in args), cfg, count_own))
-
-    @single.def_vmap
-    def _rule(axis_size, in_batched, *args):
-        args = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(args, in_batched)]
-        out = _walk_batch(*args, cfg, count_own)
-        return out, jax.tree_util.tree_map(lambda _: True, out)
-
-    return single
+    return batching.whole_batch(lambda *args: _walk_batch(*args, cfg, count_own))
 
 
 MIN_TIER = 8  # the walk's shortest item prefix (``walk``'s batching rule)

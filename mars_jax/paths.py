@@ -22,6 +22,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from mars_jax import batching
 from mars_jax.maps import crop
 
 UNREACHABLE = -1
@@ -144,23 +145,6 @@ def _nonempty(x: jax.Array) -> jax.Array:
     return _fold_or(_fold_or(x, 1), 0) != 0
 
 
-def _batched(core, num_out: int):
-    """Wrap ``core`` (arrays with a leading batch axis) as a per-item function whose
-    ``jax.vmap`` calls ``core`` on the whole batch at once."""
-
-    @jax.custom_batching.custom_vmap
-    def single(*args):
-        out = core(*(a[None] for a in args))
-        return tuple(o[0] for o in out)
-
-    @single.def_vmap
-    def _rule(axis_size, in_batched, *args):
-        args = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(args, in_batched)]
-        return tuple(core(*args)), (True,) * num_out
-
-    return single
-
-
 # --------------------------------------------------------------------------- distance field
 
 
@@ -193,7 +177,7 @@ def _distances_core(free, source, max_dist: int):
 
 @functools.cache
 def _distances_fn(max_dist: int):
-    return jax.jit(_batched(lambda f, s: _distances_core(f, s, max_dist), 1))
+    return jax.jit(batching.whole_batch(lambda f, s: _distances_core(f, s, max_dist)))
 
 
 def bfs_distances(free: jax.Array, source: jax.Array, max_dist: int) -> jax.Array:
@@ -262,7 +246,7 @@ def _nearest_core(free, target, source, max_dist: int):
 
 @functools.cache
 def _nearest_fn(max_dist: int):
-    return jax.jit(_batched(lambda f, t, s: _nearest_core(f, t, s, max_dist), 3))
+    return jax.jit(batching.whole_batch(lambda f, t, s: _nearest_core(f, t, s, max_dist)))
 
 
 def nearest_target(
@@ -346,7 +330,7 @@ def _path_core(free, source, goal_mask, max_len: int, keep: int | None = None):
 
 @functools.cache
 def _path_fn(max_len: int, keep: int | None = None):
-    return jax.jit(_batched(lambda f, s, g: _path_core(f, s, g, max_len, keep), 3))
+    return jax.jit(batching.whole_batch(lambda f, s, g: _path_core(f, s, g, max_len, keep)))
 
 
 def shortest_path(
@@ -521,7 +505,7 @@ def _lattice_nearest_core(free, target, source, max_dist: int):
 
 @functools.cache
 def _lattice_nearest_fn(max_dist: int):
-    return jax.jit(_batched(lambda f, t, s: _lattice_nearest_core(f, t, s, max_dist), 3))
+    return jax.jit(batching.whole_batch(lambda f, t, s: _lattice_nearest_core(f, t, s, max_dist)))
 
 
 def nearest_target_lattice(
