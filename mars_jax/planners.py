@@ -36,11 +36,11 @@ def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
     Ties between cells at the same distance go to the first in row-major order.
     """
     w, box = cfg.window, cfg.search_box
-    field = paths.local_distances(grid == maps.FREE, pos, box, cfg.path_bound)
-    front_box = maps.frontier(maps.crop(grid, pos, box, maps.WALL))
+    distances = paths.local_distances_lattice if cfg.lattice_maze else paths.local_distances
+    field = distances(grid == maps.FREE, pos, box, cfg.path_bound)
     off = (box - w) // 2
     dist = field[off : off + w, off : off + w]
-    front = front_box[off : off + w, off : off + w]
+    front = maps.frontier(maps.crop(grid, pos, w + 2, maps.WALL))[1:-1, 1:-1]  # the window's
     reach = dist >= 0
     big = jnp.int32(jnp.iinfo(jnp.int32).max)
     cell_id = jnp.arange(w * w, dtype=jnp.int32).reshape(w, w)

@@ -194,6 +194,33 @@ def test_lattice_nearest_target_equals_a_deque_bfs(seed, size, loops):
             assert tuple(out[1][i]) == (ref_cell if ref_found else tuple(src[i]))
 
 
+local_grid = jax.jit(jax.vmap(paths.local_distances, in_axes=(0, 0, None, None)), static_argnums=(2, 3))
+local_lattice = jax.jit(jax.vmap(paths.local_distances_lattice, in_axes=(0, 0, None, None)), static_argnums=(2, 3))
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([15, 16, 51]), st.sampled_from([0.0, 0.3]))
+def test_lattice_local_distances_equal_the_grid_search(seed, size, loops):
+    """The node search's box distances equal the grid search's on maps of 1-wide mazes (boxes
+    past the grid's edge, odd and even corners, sources on openings, bounds that cut the search)
+    and on maps off the lattice (the last two items: random open cells), which fall back."""
+    rng = np.random.default_rng(seed)
+    count = 8
+    grids = np.asarray(
+        maze.generate_batch(jax.random.split(jax.random.key(seed), count), size, loop_fraction=loops)
+    )
+    known = np.where(rng.random(grids.shape) < rng.uniform(0.3, 1.0), grids, maps.UNKNOWN).astype(np.int8)
+    free = known == maps.FREE
+    free[-2:] |= rng.random(free[-2:].shape) < 0.3
+    src = np.stack(
+        [np.argwhere(f)[rng.integers(len(np.argwhere(f)))] if f.any() else np.array([0, 0]) for f in free]
+    ).astype(np.int32)
+    for box, bound in ((15, 100), (45, int(rng.integers(1, 40)))):
+        want = local_grid(jnp.asarray(free), jnp.asarray(src), box, bound)
+        got = local_lattice(jnp.asarray(free), jnp.asarray(src), box, bound)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
 def test_queries_do_not_retrace():
     import chex
 
