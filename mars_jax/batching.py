@@ -53,21 +53,31 @@ def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: 
         def full(x, batched):
             return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
 
-        need, fallback, args = jax.tree_util.tree_map(
-            full, (need, fallback, tuple(args)), (in_batched[0], in_batched[1], tuple(in_batched[2:]))
-        )
+        need = full(need, in_batched[0])
+        fallback = jax.tree_util.tree_map(full, fallback, in_batched[1])
+        leaves, treedef = jax.tree_util.tree_flatten(tuple(args))
+        batched = jax.tree_util.tree_leaves(tuple(in_batched[2:]))
         cap = max(1, axis_size // COMPACT_FRACTION)
         count = jnp.sum(need)
+
+        def call(rows: jax.Array | None, size: int):
+            """``fn`` on the items ``rows`` (all when None); unbatched arguments stay unbatched."""
+            if not any(batched):  # every item computes the same thing
+                out = fn(*jax.tree_util.tree_unflatten(treedef, leaves))
+                return jax.tree_util.tree_map(lambda o: jnp.broadcast_to(o, (size, *o.shape)), out)
+            picked = [x[rows] if b and rows is not None else x for x, b in zip(leaves, batched)]
+            per_item = lambda *xs: fn(*jax.tree_util.tree_unflatten(treedef, xs))  # noqa: E731
+            return jax.vmap(per_item, in_axes=[0 if b else None for b in batched])(*picked)
 
         def gathered():
             idx = jnp.nonzero(need, size=cap, fill_value=0)[0]
             used = jnp.arange(cap) < count
-            out = jax.vmap(fn)(*jax.tree_util.tree_map(lambda x: x[idx], args))
+            out = call(idx, cap)
             at = jnp.where(used, idx, axis_size)  # unused slots drop
             return jax.tree_util.tree_map(lambda base, o: base.at[at].set(o, mode="drop"), fallback, out)
 
         def everyone():
-            out = jax.vmap(fn)(*args)
+            out = call(None, axis_size)
             pick = lambda a, b: jnp.where(need.reshape(-1, *(1,) * (a.ndim - 1)), a, b)  # noqa: E731
             return jax.tree_util.tree_map(pick, out, fallback)
 

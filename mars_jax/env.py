@@ -13,7 +13,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from mars_jax import maps, maze, moves, observations, planners, spaces
+from mars_jax import batching, maps, maze, moves, observations, planners, spaces
 from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics, init_agents, zero_metrics
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
@@ -87,6 +87,12 @@ class _Base:
             round=jnp.int32(0),
             key=k_next,
         )
+
+    def _auto_reset(self, done: jax.Array, state: EnvState, params: EnvParams) -> EnvState:
+        """``state``, or where ``done`` a new maze drawn with ``state.key``, without a carried plan
+        (under ``jax.vmap`` only the items whose maze ended draw one: ``batching.where_needed``)."""
+        fresh = lambda key, p: _Base.new_maze(self, key, p)  # noqa: E731
+        return batching.where_needed(fresh, done, state.replace(plan=None), state.key, params)
 
     def view(self, grid: jax.Array, pos: jax.Array, plan: planners.LocalPlan | None) -> jax.Array:
         """One agent's observation (``observations.observe``) from its map, cell and local plan."""
@@ -274,8 +280,7 @@ class SwarmEnv(_Base):
             "round": state.round,
             "metrics": state.metrics,
         }
-        fresh = self.new_maze(state.key, params)
-        state = jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), fresh, state)
+        state = self._auto_reset(done, state, params)
         return self.observe(state), state, rewards, done, info
 
 
@@ -388,15 +393,15 @@ class ExplorationEnv(_Base):
             metrics=metrics,
             round=rounds,
         )
-        fresh = super().new_maze(state.key, params).replace(plan=None)
-        state = jax.tree_util.tree_map(
-            lambda a, b: jnp.where(maze_done, a, b), fresh, state.replace(plan=None)
-        )
-        # The next decision's plan: the one after the move, unless the global planner moved the
-        # agent on or a new maze began (only those items plan again: planners.replan).
-        plan = planners.replan(dead_end | maze_done, state.agents.map[0], state.agents.pos[0], moved, cfg)
+        state = self._auto_reset(maze_done, state, params)
+        # The next decision's plan and observation: those after the move, unless the global
+        # planner moved the agent on or a new maze began (only those items plan and observe
+        # again: batching.where_needed).
+        relocated = dead_end | maze_done
+        grid, pos = state.agents.map[0], state.agents.pos[0]
+        plan = planners.replan(relocated, grid, pos, moved, cfg)
         state = state.replace(plan=jax.tree_util.tree_map(lambda x: x[None], plan))
-        obs = self.observe(state)[0]
+        obs = batching.where_needed(self.view, relocated, moved_obs, grid, pos, plan)
         go_on = charge & dead_end & ~maze_done  # s' is the next decision
         info = {
             "terminated": terminated,

@@ -72,21 +72,15 @@ def distance_channel(plan: LocalPlan, window: int, path_bound: int) -> jax.Array
     return jnp.where(d >= 0, 1.0 - d.astype(jnp.float32) / (path_bound + 1), 0.0)
 
 
-def _box_sums(mask: jax.Array, radius: int) -> jax.Array:
-    """int32[H, W]: how many cells of ``mask`` lie in the (2 radius + 1)^2 square around each
-    cell (off the array counts as 0), from a summed-area table."""
+def _square_counts(mask: jax.Array, centres: jax.Array, radius: int) -> jax.Array:
+    """int32[G]: how many cells of ``mask`` (bool[H, W]) lie in the (2 radius + 1)^2 square
+    around each of ``centres`` int32[G, 2] (off the array counts as 0): two indicator matmuls,
+    exact in float32 for counts below 2**24."""
     h, w = mask.shape
-    table = jnp.pad(jnp.cumsum(jnp.cumsum(mask.astype(jnp.int32), 0), 1), ((1, 0), (1, 0)))
-    r0 = jnp.clip(jnp.arange(h) - radius, 0, h)
-    r1 = jnp.clip(jnp.arange(h) + radius + 1, 0, h)
-    c0 = jnp.clip(jnp.arange(w) - radius, 0, w)
-    c1 = jnp.clip(jnp.arange(w) + radius + 1, 0, w)
-    return (
-        table[r1[:, None], c1[None, :]]
-        - table[r0[:, None], c1[None, :]]
-        - table[r1[:, None], c0[None, :]]
-        + table[r0[:, None], c0[None, :]]
-    )
+    rows = jnp.abs(jnp.arange(h)[None, :] - centres[:, :1]) <= radius  # [G, H]
+    cols = jnp.abs(jnp.arange(w)[None, :] - centres[:, 1:]) <= radius  # [G, W]
+    per_col = rows.astype(jnp.float32) @ mask.astype(jnp.float32)  # [G, W]
+    return jnp.sum(per_col * cols, axis=-1).astype(jnp.int32)
 
 
 def cluster_features(
@@ -116,9 +110,8 @@ def cluster_features(
     # Unknown cells near each goal, counted on a crop that holds every goal's square.
     half = window // 2 + radius
     around = maps.crop(grid, pos, 2 * half + 1, maps.WALL) == maps.UNKNOWN
-    near = _box_sums(around, radius)
     local = plan.goal - pos + half  # goal cells in the crop's coordinates
-    near_goal = near[local[:, 0], local[:, 1]].astype(jnp.float32) / (2 * radius + 1) ** 2
+    near_goal = _square_counts(around, local, radius).astype(jnp.float32) / (2 * radius + 1) ** 2
     idx = jnp.arange(a)
     centre = (per_side - 1) / 2
     rel = lambda v: (v - centre) / max(centre, 1.0)  # noqa: E731

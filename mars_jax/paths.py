@@ -551,7 +551,9 @@ def _lattice_distances_core(free, source, max_dist: int):
 
     planes0 = jnp.zeros((nbits, *lat.start.shape), jnp.uint32)
     _, _, seen, planes = jax.lax.while_loop(cond, body, (jnp.int32(0), lat.start, lat.start, planes0))
-    layer = jnp.sum(unpack(jnp.moveaxis(planes, -1, 0), nc).astype(jnp.int32) << bit_of[None, :, None, None], 1)
+    layer = jnp.sum(
+        unpack(jnp.moveaxis(planes, -1, 0), nc).astype(jnp.int32) << bit_of[None, :, None, None], 1
+    )
     big = jnp.int32(1 << 20)
     node = jnp.where(unpack(jnp.moveaxis(seen, -1, 0), nc), lat.base[:, None, None] + 2 * layer, big)
     # An opening lies one step past the nearer of its (one or two) nodes.
@@ -595,7 +597,9 @@ def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_d
     region = size + 2
     box = crop(free, corner - shift + region // 2, region, False)
     inside = (jnp.arange(region)[:, None] >= shift[0]) & (jnp.arange(region)[:, None] < shift[0] + size)
-    inside = inside & (jnp.arange(region)[None, :] >= shift[1]) & (jnp.arange(region)[None, :] < shift[1] + size)
+    inside = (
+        inside & (jnp.arange(region)[None, :] >= shift[1]) & (jnp.arange(region)[None, :] < shift[1] + size)
+    )
     box = box & inside
     on_lattice = ~jnp.any(box[::2, ::2])
     dist = _lattice_distances_fn(int(max_dist))(box, shift + half)[0]

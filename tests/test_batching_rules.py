@@ -1,4 +1,4 @@
-"""The batch-level rules of the walk and the global planner (``moves.walk``,
+"""The batch-level rules (``batching.where_needed``, ``moves.walk``,
 ``planners.greedy_global`` under ``jax.vmap``) give every item exactly its own result."""
 
 import jax
@@ -71,3 +71,26 @@ def test_global_planner_unchanged_when_only_some_agents_search(mid_exploration, 
             np.testing.assert_array_equal(np.asarray(got[i]), np.asarray(want), err_msg=f"item {i}")
     found = np.asarray(batched[2])
     assert (found <= picked).all() and found[picked].any() == (searching > 0)
+
+
+@pytest.mark.parametrize("needing", [0, 3, 5, 6, 40])
+def test_where_needed_with_unbatched_arguments(needing):
+    """Items that need ``fn`` get it, the others the fallback, for each of the rule's three
+    branches (none, gathered into 40 // 8 = 5, all); an unbatched argument (a table) stays
+    unbatched and a batched one is gathered with the items."""
+    from mars_jax import batching
+
+    table = jnp.arange(12.0).reshape(3, 4)
+    x = jnp.arange(B, dtype=jnp.float32)
+    need = jnp.zeros(B, bool).at[jnp.arange(needing) * 7 % B].set(True)
+    fallback = -jnp.ones((B, 4))
+    fn = lambda t, v: t[1] * v + t[2]  # noqa: E731
+    out = jax.jit(jax.vmap(lambda n, f, v: batching.where_needed(fn, n, f, table, v), in_axes=(0, 0, 0)))(
+        need, fallback, x
+    )
+    want = np.where(
+        np.asarray(need)[:, None],
+        np.asarray(table[1])[None] * np.asarray(x)[:, None] + np.asarray(table[2]),
+        -1.0,
+    )
+    np.testing.assert_array_equal(np.asarray(out), want)

@@ -195,7 +195,9 @@ def test_lattice_nearest_target_equals_a_deque_bfs(seed, size, loops):
 
 
 local_grid = jax.jit(jax.vmap(paths.local_distances, in_axes=(0, 0, None, None)), static_argnums=(2, 3))
-local_lattice = jax.jit(jax.vmap(paths.local_distances_lattice, in_axes=(0, 0, None, None)), static_argnums=(2, 3))
+local_lattice = jax.jit(
+    jax.vmap(paths.local_distances_lattice, in_axes=(0, 0, None, None)), static_argnums=(2, 3)
+)
 
 
 @settings(max_examples=10, deadline=None)
