@@ -92,3 +92,36 @@ def _fmt(x) -> str:
             return f"{x:.1f}"
         return f"{x:.3g}"
     return "" if x is None else str(x)
+
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def check_revision(rev: str) -> bool:
+    """Whether ``rev`` names a commit of this repository."""
+    import subprocess
+
+    probe = ["git", "-C", str(ROOT), "rev-parse", "--verify", f"{rev}^{{commit}}"]
+    return subprocess.run(probe, capture_output=True).returncode == 0
+
+
+def run_with_library_of(rev: str, script: str, argv: list[str]) -> dict:
+    """Run this tree's benchmark ``script`` (a path from the repository root) with git revision
+    ``rev``'s ``mars_jax`` (exported by ``git archive``; this tree's ``benchmarks/`` copied over
+    it), in a subprocess; ``argv`` must not name ``--out``. Returns the JSON payload it wrote."""
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+        shutil.rmtree(Path(tmp) / "benchmarks", ignore_errors=True)
+        shutil.copytree(ROOT / "benchmarks", Path(tmp) / "benchmarks")
+        out = Path(tmp) / "baseline.json"
+        cmd = [sys.executable, script, *argv, "--out", str(out)]
+        print(f"baseline {rev}: {' '.join(cmd[1:-2])}", flush=True)
+        env = {**os.environ, "PYTHONPATH": tmp}
+        subprocess.run(cmd, cwd=tmp, env=env, check=True, stdout=subprocess.DEVNULL)
+        return json.loads(out.read_text())

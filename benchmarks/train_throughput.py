@@ -14,6 +14,8 @@ Timed (median of repeats after a warm-up call, compilation excluded):
   map and on features): forward at num_envs, gradient at the batch size;
 - the paper's CNN alone, for each implementation (im2col + matmul vs XLA's convolution) and
   dtype, with FLOP rates from XLA's cost analysis.
+``--baseline REV`` also times the trainer rows with git revision REV's ``mars_jax`` (this
+script, REV's library, one after the other in the same run) and reports the ratio.
 JSON to benchmarks/results/train_throughput.json.
 """
 
@@ -29,7 +31,15 @@ import jax.numpy as jnp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, markdown_table, parse_ints, time_jax, write_json  # noqa: E402
+from benchmarks.common import (  # noqa: E402
+    check_revision,
+    machine,
+    markdown_table,
+    parse_ints,
+    run_with_library_of,
+    time_jax,
+    write_json,
+)
 from mars_jax import config as config_lib  # noqa: E402
 from mars_jax import dqn, networks  # noqa: E402
 
@@ -176,6 +186,9 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--skip-network", action="store_true", help="only the trainer rows")
     parser.add_argument("--out", default="benchmarks/results/train_throughput.json")
+    parser.add_argument(
+        "--baseline", metavar="REV", help="also time the trainer rows with git revision REV's library"
+    )
     args = parser.parse_args(argv)
     try:
         nums = parse_ints(args.num_envs, "--num-envs")
@@ -185,6 +198,8 @@ def main(argv=None) -> int:
         if args.size is not None:
             values["size"] = args.size
         base = config_lib.build(values)
+        if args.baseline and not check_revision(args.baseline):
+            raise ValueError(f"--baseline {args.baseline} is not a git revision")
     except ValueError as err:
         print(f"train_throughput.py: error: {err}", file=sys.stderr)
         return 2
@@ -194,10 +209,19 @@ def main(argv=None) -> int:
     print(f"  matmul peak (2048^2 float32): {peak / 1e9:.0f} GFLOP/s", flush=True)
     payload = {"benchmark": "train_throughput", "machine": info, "args": vars(args)}
     payload["matmul_gflops"] = peak / 1e9
+    baseline = {}
+    if args.baseline:
+        argv_base = ["--config", args.config, "--num-envs", args.num_envs, "--repeats", str(args.repeats)]
+        argv_base += ["--skip-network"] + (["--size", str(args.size)] if args.size is not None else [])
+        old = run_with_library_of(args.baseline, "benchmarks/train_throughput.py", argv_base)
+        baseline = {r["num_envs"]: r["env_steps_per_s"] for r in old["trainer"]}
     rows = []
     for n in nums:
         cfg = dataclasses.replace(base, num_envs=n, buffer_size=max(base.buffer_size, n))
         row = trainer_row(cfg, args.repeats)
+        if n in baseline:
+            row["baseline_env_steps_per_s"] = baseline[n]
+            row["speedup_vs_baseline"] = row["env_steps_per_s"] / baseline[n]
         rows.append(row)
         payload["trainer"] = rows
         write_json(args.out, payload)
@@ -223,7 +247,15 @@ def main(argv=None) -> int:
                 ("env_steps_per_s", "env steps/s (collect)"),
                 ("grad_steps_per_s", f"grad steps/s (batch {base.batch_size})"),
                 ("config_iteration_ms", "ms per iteration of the config"),
-            ],
+            ]
+            + (
+                [
+                    ("baseline_env_steps_per_s", f"env steps/s at {args.baseline}"),
+                    ("speedup_vs_baseline", "x"),
+                ]
+                if args.baseline
+                else []
+            ),
         )
     )
     if not args.skip_network:
