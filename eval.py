@@ -25,8 +25,10 @@ import sys
 import time
 from pathlib import Path
 
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+from mars_jax import cli
+from mars_jax.cli import EXIT_INTERRUPTED, Parser, UsageError, fail
+from mars_jax.readings import READINGS, SPEC_READINGS
+
 # The paper's claims (SPEC, Evaluation): (label, numerator, denominator, metric, claim).
 CLAIMS = [
     ("MARS-k / greedy-1 reward", "MARS-k", "greedy-1", "reward", 1.25),
@@ -38,32 +40,7 @@ CLAIMS = [
     ("MARS-k / greedy-1 time (makespan)", "MARS-k", "greedy-1", "makespan", 0.15),
     ("rl-1 / greedy-1 reward", "rl-1", "greedy-1", "reward", 1.25 / 1.45),
 ]
-SPEC_READINGS = {"new_squares": "swarm", "step_cost": "total", "comm_range": 10.0, "stop": "swarm"}
 AGREE = 0.15  # a ratio within 15% of the paper's is reported as agreeing
-
-
-class UsageError(Exception):
-    """Bad command-line input: one line, exit code 2, nothing written."""
-
-
-class Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        raise UsageError(message)
-
-
-def int_list(text: str, flag: str, minimum: int) -> list[int]:
-    """Comma-separated integers, each at least ``minimum``, no repeats."""
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise UsageError(f"{flag} must be comma-separated integers, got {text!r}") from None
-    if not values:
-        raise UsageError(f"{flag} is empty")
-    if min(values) < minimum:
-        raise UsageError(f"{flag} values must be at least {minimum}, got {text!r}")
-    if len(set(values)) != len(values):
-        raise UsageError(f"{flag} has a repeated value: {text!r}")
-    return values
 
 
 def build_parser() -> Parser:
@@ -75,27 +52,31 @@ def build_parser() -> Parser:
     p.add_argument("--checkpoint", default="checkpoints/default", help="exported model directory")
     p.add_argument("--coverage", type=float, default=0.8, help="fraction of FREE cells that ends a maze")
     readings = p.add_argument_group(
-        "readings of the swarm's rules (SPEC's are the defaults; README, 'Readings of the swarm figures')"
+        "readings of the swarm's rules (SPEC's are the defaults; docs/evaluation.md, 'Readings of the swarm "
+        "figures')"
     )
     readings.add_argument(
         "--new-squares",
-        choices=("swarm", "own"),
-        default="swarm",
+        choices=READINGS["new_squares"],
+        default=SPEC_READINGS["new_squares"],
         help="Eq. 1's new squares: new to the swarm map, or to the mover's own map",
     )
     readings.add_argument(
         "--step-cost",
-        choices=("total", "makespan"),
-        default="total",
+        choices=READINGS["step_cost"],
+        default=SPEC_READINGS["step_cost"],
         help="Eq. 1's steps: every agent's own, or the growth of the swarm's makespan",
     )
     readings.add_argument(
-        "--comm-range", type=float, default=10.0, help="rendez-vous range in cells ('inf': unlimited)"
+        "--comm-range",
+        type=float,
+        default=SPEC_READINGS["comm_range"],
+        help="rendez-vous range in cells ('inf': unlimited)",
     )
     readings.add_argument(
         "--stop",
-        choices=("swarm", "own"),
-        default="swarm",
+        choices=READINGS["stop"],
+        default=SPEC_READINGS["stop"],
         help="the maze ends at the swarm map's coverage, or when every agent's own map reaches it",
     )
     p.add_argument("--max-rounds", type=int, default=None, help="round limit per maze (default 40 * size)")
@@ -119,8 +100,8 @@ def check_args(args: argparse.Namespace) -> dict:
     """Validated settings; ``UsageError`` names the first bad one."""
     from mars_jax import maze
 
-    sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
-    sweep = int_list(args.k_sweep, "--k-sweep", 1) if args.k_sweep.strip() else []
+    sizes = cli.int_list(args.sizes, "--sizes", maze.MIN_SIZE)
+    sweep = cli.int_list(args.k_sweep, "--k-sweep", 1) if args.k_sweep.strip() else []
     if args.episodes < 2:
         raise UsageError(f"--episodes must be at least 2 (for an interval), got {args.episodes}")
     if args.agents < 1:
@@ -272,8 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         checked = check_args(args)
         cfg, net_params, meta = load_checkpoint(args.checkpoint)
     except UsageError as e:
-        print(f"eval.py: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
+        return fail("eval.py", e)
     return evaluate(args, checked, cfg, net_params, meta)
 
 

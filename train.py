@@ -12,7 +12,6 @@ and eval.json. Ctrl-C saves a checkpoint and exits; --resume continues from the 
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shlex
@@ -21,18 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
-EXIT_DIVERGED = 3  # NaN or inf in the loss or the parameters
-
-
-class UsageError(Exception):
-    """Bad input: printed as one line, exit code 2."""
-
-
-class Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2 (argparse prints the usage too)
-        raise UsageError(message)
+from mars_jax.cli import EXIT_DIVERGED, EXIT_INTERRUPTED, Parser, UsageError, fail
 
 
 def build_parser() -> Parser:
@@ -237,6 +225,218 @@ def plot_learning_curve(run_dir: Path) -> Path | None:
     return out
 
 
+def devices_mesh(cfg, args):
+    """The device mesh the envs are spread over, or None for one device (the plain program)."""
+    from mars_jax import sharding
+
+    try:
+        mesh = sharding.make_mesh(args.devices)
+        for name in ("num_envs", "batch_size"):
+            sharding.check_divisible(name, getattr(cfg, name), mesh)
+    except ValueError as e:
+        raise UsageError(f"--devices: {e}") from None
+    return mesh if mesh.devices.size > 1 else None
+
+
+def restore_or_start(cfg, run_dir: Path, args, mesh):
+    """(state, resume_from, wall_before): a fresh run state, or the latest checkpoint's with
+    --resume. Restores before writing anything: a bad checkpoint leaves the run directory as it
+    was. ``resume_from`` is the iteration resumed from (None for a new run)."""
+    import jax
+
+    from mars_jax import checkpoint, dqn
+
+    if args.overwrite and run_dir.exists() and not args.resume:
+        import shutil
+
+        shutil.rmtree(run_dir)
+    state = dqn.jitted_init(cfg, mesh)(jax.random.key(cfg.seed))
+    if not args.resume:
+        return state, None, 0.0
+    if not checkpoint.saved_steps(run_dir / "checkpoints"):
+        print(f"resuming {run_dir}: no checkpoint yet, starting from iteration 0")
+        return state, 0, 0.0
+    state = checkpoint.restore_run(checkpoint.manager(run_dir / "checkpoints"), state)
+    resume_from = int(state.iteration)
+    log = run_dir / "metrics.jsonl"
+    lines = log.read_text().splitlines() if log.is_file() else []
+    rows = [json.loads(ln) for ln in lines if ln.strip() and json.loads(ln)["iteration"] <= resume_from]
+    print(f"resuming {run_dir} from iteration {resume_from} ({int(state.env_steps):,} env steps)")
+    return state, resume_from, rows[-1]["wall_s"] if rows else 0.0
+
+
+def run_meta(state, wall: float) -> dict:
+    """What made a model: the command, machine, versions and the run's progress."""
+    import jax
+
+    from mars_jax import host
+
+    return {
+        "command": "python train.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+        "wall_s": round(wall, 1),
+        "machine": f"{host.cpu_name()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
+        "jax": jax.__version__,
+        "date": time.strftime("%Y-%m-%d"),
+        "env_steps": int(state.env_steps),
+        "grad_steps": int(state.grad_steps),
+        "iteration": int(state.iteration),
+    }
+
+
+class ModelSelector:
+    """Model selection: every ``eval_every`` iterations the parameters are validated and exported
+    to model/ when they are the best so far (the highest rl-1 / greedy-1 reward among those with
+    a train-mode infeasible rate below 5%). Without ``eval_every`` the last parameters ship."""
+
+    def __init__(self, cfg, run_dir: Path, resume: bool):
+        import jax
+
+        from mars_jax import evaluation
+
+        self.cfg, self.run_dir = cfg, run_dir
+        self.best_file = run_dir / "best.json"
+        self.best = json.loads(self.best_file.read_text()) if resume and self.best_file.is_file() else None
+        self.validate = None
+        if cfg.eval_every:
+            key = jax.random.fold_in(jax.random.key(cfg.seed), 777)
+            self.validate = evaluation.make_validator(cfg, key, cfg.eval_episodes)
+
+    def due(self, iteration: int, chunk: int) -> bool:
+        """Whether the chunk that ended at ``iteration`` crossed a validation point (or the end)."""
+        every = self.cfg.eval_every
+        return bool(every) and (
+            iteration // every > (iteration - chunk) // every or iteration >= self.cfg.num_iterations
+        )
+
+    def __call__(self, state, row: dict) -> None:
+        """Validate ``state.params``, add the figures to ``row`` and export them if best."""
+        from mars_jax import checkpoint
+
+        v = self.validate(state.params)
+        row.update(val_ratio=v["val_ratio"], val_infeasible=v["val_infeasible"])
+        score = v["val_ratio"] - (0.0 if v["val_infeasible"] < 0.05 else 10.0)
+        if self.best is None or score > self.best["score"]:
+            self.best = {"score": score, "iteration": int(state.iteration), **v}
+            info = {**run_meta(state, row["wall_s"]), "validation": v}
+            checkpoint.export_model(self.run_dir / "model", self.cfg, state.params, info)
+            self.best_file.write_text(json.dumps(self.best, indent=2) + "\n")
+
+    def ship(self, state, wall: float):
+        """Write model/ for the end of the run; returns the shipped parameters."""
+        from mars_jax import checkpoint
+
+        model = self.run_dir / "model"
+        if self.validate is None:
+            checkpoint.export_model(model, self.cfg, state.params, run_meta(state, wall))
+            return state.params
+        # model/ holds the best validated parameters; record the whole run's cost there too
+        info = json.loads((model / checkpoint.MODEL_FILE).read_text())
+        info["run"] = run_meta(state, wall)
+        (model / checkpoint.MODEL_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        print(
+            f"best validation at iteration {self.best['iteration']}: rl-1 / greedy-1 "
+            f"{self.best['val_ratio']:.3f}, train-mode infeasible {self.best['val_infeasible']:.3f}"
+        )
+        return checkpoint.load_model(model)[1]
+
+
+class Interrupt:
+    """Ctrl-C asks the loop to stop after the current chunk (a second one stops at once)."""
+
+    def __init__(self):
+        self.requested = False
+
+    def __enter__(self):
+        self.old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        signal.signal(signal.SIGINT, self.old)
+
+
+def run_loop(cfg, state, mesh, run_dir: Path, log, selector: ModelSelector, args, wall_before: float):
+    """Train in jitted chunks of ``log_every`` iterations until the end or a Ctrl-C: log, validate
+    and checkpoint between chunks. Returns (state, interrupted, wall seconds of the whole run)."""
+    import jax
+    from tqdm import tqdm
+
+    from mars_jax import checkpoint, dqn
+
+    total = cfg.num_iterations
+    mngr = checkpoint.manager(run_dir / "checkpoints")
+    bar = tqdm(
+        total=total, initial=int(state.iteration), unit="it", dynamic_ncols=True, disable=args.no_progress
+    )
+    t_start = time.perf_counter()
+    last_saved = int(state.iteration)
+    postfix = {"ret": "-", "cov": "-"}  # per-maze numbers: the latest chunk in which mazes ended
+    with Interrupt() as interrupt:
+        try:
+            while int(state.iteration) < total and not interrupt.requested:
+                n = min(cfg.log_every, total - int(state.iteration))
+                t0 = time.perf_counter()
+                state, metrics = dqn.jitted_run(cfg, n, mesh)(state)  # the last chunk may be shorter
+                metrics = jax.device_get(metrics)
+                dt = time.perf_counter() - t0
+                check_finite(metrics, int(state.iteration) - n)  # before anything is saved
+                row = summarise_chunk(metrics, state, wall_before + time.perf_counter() - t_start, dt, cfg)
+                it = int(state.iteration)
+                if selector.due(it, n):
+                    selector(state, row)
+                    postfix["val"] = f"{row['val_ratio']:.2f}"
+                log.write(row)
+                show_progress(bar, postfix, row, n, args.no_progress)
+                if it - last_saved >= cfg.checkpoint_every or it >= total:
+                    checkpoint.save_run(mngr, state)
+                    last_saved = it
+        finally:
+            bar.close()
+    if int(state.iteration) != last_saved:
+        checkpoint.save_run(mngr, state)
+    return state, interrupt.requested, wall_before + time.perf_counter() - t_start
+
+
+def show_progress(bar, postfix: dict, row: dict, n: int, lines: bool) -> None:
+    """The progress bar's numbers after a chunk (or the row as a JSON line with --no-progress)."""
+    if row["mazes"]:
+        postfix["ret"] = f"{row['maze_return']:.0f}"
+        postfix["cov"] = f"{row['maze_coverage']:.2f}"
+    bar.update(n)
+    postfix.update(
+        loss=f"{row['loss']:.3g}",
+        eps=f"{row['epsilon']:.2f}",
+        inf=f"{row['infeasible']:.2f}",
+        idle=f"{row['idle']:.2f}",
+        sps=f"{row['env_steps_per_s']:,.0f}",
+    )
+    bar.set_postfix(postfix, refresh=False)
+    if lines:
+        print(json.dumps(row), flush=True)
+
+
+def final_report(cfg, params, run_dir: Path, episodes: int) -> None:
+    """eval.json: the shipped parameters against greedy-1 on unseen mazes at the training size."""
+    import jax
+
+    from mars_jax import evaluation
+
+    report = evaluation.single_agent_report(
+        cfg, params, cfg.size, jax.random.key(cfg.seed + 10_000), episodes
+    )
+    (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(
+        f"unseen {cfg.size}x{cfg.size} mazes ({episodes}): rl-1 / greedy-1 reward "
+        f"{report['rl/greedy reward']:.3f}, "
+        f"random-feasible-1 / greedy-1 {report['random/greedy reward']:.3f}, "
+        f"train-mode infeasible rate {report['train-mode infeasible rate']:.3f}"
+    )
+
+
 def train(args) -> int:
     cfg, run_dir = resolve_config(args)
     cfg = check_run_dir(cfg, run_dir, args)
@@ -244,191 +444,46 @@ def train(args) -> int:
         raise UsageError(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
 
     import jax
-    from tqdm import tqdm
 
-    from mars_jax import checkpoint, dqn, evaluation, host, sharding
     from mars_jax import config as config_lib
 
     if args.distributed:
         jax.distributed.initialize()  # the cluster's coordinator, process count and id (SLURM, env vars)
-    try:
-        mesh = sharding.make_mesh(args.devices)
-        for name in ("num_envs", "batch_size"):
-            sharding.check_divisible(name, getattr(cfg, name), mesh)
-    except ValueError as e:
-        raise UsageError(f"--devices: {e}") from None
-    mesh = mesh if mesh.devices.size > 1 else None  # one device: the plain (unsharded) program
-
-    if args.overwrite and run_dir.exists() and not args.resume:
-        import shutil
-
-        shutil.rmtree(run_dir)
-    state = dqn.jitted_init(cfg, mesh)(jax.random.key(cfg.seed))
-    wall_before = 0.0
-    resume_from = None
-    # Restore before writing anything: a bad checkpoint leaves the run directory as it was.
-    if args.resume and checkpoint.saved_steps(run_dir / "checkpoints"):
-        state = checkpoint.restore_run(checkpoint.manager(run_dir / "checkpoints"), state)
-        resume_from = int(state.iteration)
-        prev = (
-            (run_dir / "metrics.jsonl").read_text().splitlines()
-            if (run_dir / "metrics.jsonl").is_file()
-            else []
-        )
-        rows = [json.loads(ln) for ln in prev if ln.strip() and json.loads(ln)["iteration"] <= resume_from]
-        wall_before = rows[-1]["wall_s"] if rows else 0.0
-        print(f"resuming {run_dir} from iteration {resume_from} ({int(state.env_steps):,} env steps)")
-    elif args.resume:
-        resume_from = 0
-        print(f"resuming {run_dir}: no checkpoint yet, starting from iteration 0")
+    mesh = devices_mesh(cfg, args)
+    state, resume_from, wall_before = restore_or_start(cfg, run_dir, args, mesh)
     run_dir.mkdir(parents=True, exist_ok=True)
     config_lib.dump(cfg, run_dir / "config.yaml")
-    mngr = checkpoint.manager(run_dir / "checkpoints")
     log = MetricsLog(run_dir, resume_from)
-
-    total = cfg.num_iterations
-    chunk = cfg.log_every
-    validate = None
-    best_file = run_dir / "best.json"
-    best = json.loads(best_file.read_text()) if args.resume and best_file.is_file() else None
-    if cfg.eval_every:
-        validate = evaluation.make_validator(
-            cfg, jax.random.fold_in(jax.random.key(cfg.seed), 777), cfg.eval_episodes
-        )
-
-    def meta(wall: float) -> dict:
-        return {
-            "command": "python train.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
-            "wall_s": round(wall, 1),
-            "machine": f"{host.cpu_name()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
-            "jax": jax.__version__,
-            "date": time.strftime("%Y-%m-%d"),
-            "env_steps": int(state.env_steps),
-            "grad_steps": int(state.grad_steps),
-            "iteration": int(state.iteration),
-        }
-
-    def select(row: dict) -> None:
-        """Validate, and export the parameters when they are the best so far (model selection:
-        the highest rl-1 / greedy-1 reward among those with a train-mode infeasible rate < 5%)."""
-        nonlocal best
-        v = validate(state.params)
-        row.update(val_ratio=v["val_ratio"], val_infeasible=v["val_infeasible"])
-        score = v["val_ratio"] - (0.0 if v["val_infeasible"] < 0.05 else 10.0)
-        if best is None or score > best["score"]:
-            best = {"score": score, "iteration": int(state.iteration), **v}
-            info = {**meta(row["wall_s"]), "validation": v}
-            checkpoint.export_model(run_dir / "model", cfg, state.params, info)
-            best_file.write_text(json.dumps(best, indent=2) + "\n")
-
-    interrupted = False
-
-    def on_sigint(signum, frame):
-        nonlocal interrupted
-        if interrupted:  # a second Ctrl-C: give up at once
-            raise KeyboardInterrupt
-        interrupted = True
-
-    old_handler = signal.signal(signal.SIGINT, on_sigint)
+    selector = ModelSelector(cfg, run_dir, args.resume)
     print(
-        f"training {cfg.num_envs} envs at {cfg.size}x{cfg.size}: {total:,} iterations, "
-        f"{total * cfg.steps_per_iter:,} env steps -> {run_dir}"
+        f"training {cfg.num_envs} envs at {cfg.size}x{cfg.size}: {cfg.num_iterations:,} iterations, "
+        f"{cfg.num_iterations * cfg.steps_per_iter:,} env steps -> {run_dir}"
     )
-    bar = tqdm(
-        total=total, initial=int(state.iteration), unit="it", dynamic_ncols=True, disable=args.no_progress
-    )
-    t_start = time.perf_counter()
-    last_saved = int(state.iteration)
-    postfix = {"ret": "-", "cov": "-"}  # per-maze numbers: the latest chunk in which mazes ended
-    try:
-        while int(state.iteration) < total and not interrupted:
-            n = min(chunk, total - int(state.iteration))
-            t0 = time.perf_counter()
-            state, metrics = dqn.jitted_run(cfg, n, mesh)(state)  # the last chunk may be shorter
-            metrics = jax.device_get(metrics)
-            dt = time.perf_counter() - t0
-            check_finite(metrics, int(state.iteration) - n)  # before anything is saved
-            row = summarise_chunk(metrics, state, wall_before + time.perf_counter() - t_start, dt, cfg)
-            it = int(state.iteration)
-            if validate is not None and (it // cfg.eval_every > (it - n) // cfg.eval_every or it >= total):
-                select(row)
-                postfix["val"] = f"{row['val_ratio']:.2f}"
-            if row["mazes"]:
-                postfix["ret"] = f"{row['maze_return']:.0f}"
-                postfix["cov"] = f"{row['maze_coverage']:.2f}"
-            log.write(row)
-            bar.update(n)
-            postfix.update(
-                loss=f"{row['loss']:.3g}",
-                eps=f"{row['epsilon']:.2f}",
-                inf=f"{row['infeasible']:.2f}",
-                idle=f"{row['idle']:.2f}",
-                sps=f"{row['env_steps_per_s']:,.0f}",
-            )
-            bar.set_postfix(postfix, refresh=False)
-            if args.no_progress:
-                print(json.dumps(row), flush=True)
-            if it - last_saved >= cfg.checkpoint_every or it >= total:
-                checkpoint.save_run(mngr, state)
-                last_saved = it
-    finally:
-        bar.close()
-        signal.signal(signal.SIGINT, old_handler)
-    if int(state.iteration) != last_saved:
-        checkpoint.save_run(mngr, state)
+    state, interrupted, wall = run_loop(cfg, state, mesh, run_dir, log, selector, args, wall_before)
     log.close()
     plot_learning_curve(run_dir)
-    wall = wall_before + time.perf_counter() - t_start
     if interrupted:
         print(
-            f"interrupted at iteration {int(state.iteration)}: checkpoint saved in {run_dir / 'checkpoints'};"
-            " "
-            f"continue with: python train.py --run-dir {run_dir} --resume"
+            f"interrupted at iteration {int(state.iteration)}: checkpoint saved in "
+            f"{run_dir / 'checkpoints'}; continue with: python train.py --run-dir {run_dir} --resume"
         )
         return EXIT_INTERRUPTED
-
-    if validate is None:
-        checkpoint.export_model(run_dir / "model", cfg, state.params, meta(wall))
-    else:  # model/ holds the best validated parameters; record the whole run's cost there too
-        info = json.loads((run_dir / "model" / checkpoint.MODEL_FILE).read_text())
-        info["run"] = meta(wall)
-        (run_dir / "model" / checkpoint.MODEL_FILE).write_text(json.dumps(info, indent=2) + "\n")
-        state = state.replace(params=checkpoint.load_model(run_dir / "model")[1])
-        print(
-            f"best validation at iteration {best['iteration']}: rl-1 / greedy-1 {best['val_ratio']:.3f}, "
-            f"train-mode infeasible {best['val_infeasible']:.3f}"
-        )
+    params = selector.ship(state, wall)
     print(
         f"done in {wall / 60:.1f} min; model in {run_dir / 'model'}, "
         f"curve in {run_dir / 'learning_curve.png'}"
     )
     if args.eval_episodes:
-        report = evaluation.single_agent_report(
-            cfg, state.params, cfg.size, jax.random.key(cfg.seed + 10_000), args.eval_episodes
-        )
-        (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
-        print(
-            f"unseen {cfg.size}x{cfg.size} mazes ({args.eval_episodes}): rl-1 / greedy-1 reward "
-            f"{report['rl/greedy reward']:.3f}, "
-            f"random-feasible-1 / greedy-1 {report['random/greedy reward']:.3f}, "
-            f"train-mode infeasible rate {report['train-mode infeasible rate']:.3f}"
-        )
+        final_report(cfg, params, run_dir, args.eval_episodes)
     return 0
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-        return train(args)
-    except UsageError as e:
-        print(f"train.py: error: {e}", file=sys.stderr)
-        return EXIT_USAGE
-    except ValueError as e:  # ConfigError, CheckpointError
-        if type(e).__name__ in ("ConfigError", "CheckpointError"):
-            print(f"train.py: error: {e}", file=sys.stderr)
-            return EXIT_USAGE
-        raise
+        return train(parser.parse_args(argv))
+    except UsageError as e:  # bad flags, config files (ConfigError) and checkpoints (CheckpointError)
+        return fail("train.py", e)
     except FloatingPointError as e:
         print(f"train.py: error: {e}; the last good checkpoint is kept", file=sys.stderr)
         return EXIT_DIVERGED

@@ -39,17 +39,6 @@ def time_python(fn: Callable, items: list, repeats: int = 3) -> float:
     return statistics.median(times)
 
 
-def parse_ints(text: str, flag: str, minimum: int = 1) -> list[int]:
-    """A comma-separated list of integers >= ``minimum``; ValueError naming ``flag`` otherwise."""
-    try:
-        values = [int(part) for part in text.split(",")]
-    except ValueError:
-        raise ValueError(f"{flag} must be comma-separated integers, got {text!r}") from None
-    if min(values) < minimum:
-        raise ValueError(f"{flag} values must be at least {minimum}, got {text!r}")
-    return values
-
-
 def machine() -> dict:
     """What ran the benchmark."""
     return {

@@ -4,7 +4,7 @@
     python benchmarks/env_throughput.py --sizes 100 --num-envs 512 --agents 1
 
 JAX: ``jit(vmap(SwarmEnv.play_round))`` on fresh mazes, ``--rounds`` rounds after a warm-up
-call (compilation excluded), median of repeats. Reference: ``mars_jax.reference.ReferenceSwarm``
+call (compilation excluded), median of repeats. Reference: ``mars_jax.testing.reference.ReferenceSwarm``
 on the first mazes of the same batch, the same rounds. Decisions are counted from the agents'
 metrics (an agent that has finished its maze stops deciding). JSON to benchmarks/results/.
 
@@ -31,9 +31,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, markdown_table, parse_ints, write_json  # noqa: E402
-from mars_jax import maze, reference, rollout  # noqa: E402
+from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
+from mars_jax import maze, rollout  # noqa: E402
+from mars_jax.cli import int_list  # noqa: E402
 from mars_jax.env import GREEDY, SwarmEnv  # noqa: E402
+from mars_jax.testing import reference  # noqa: E402
 
 
 def jax_rate(env: SwarmEnv, num_envs: int, rounds: int, repeats: int, seed: int) -> tuple[float, object]:
@@ -158,9 +160,9 @@ def main(argv=None) -> int:
     parser.add_argument("--baseline", metavar="REV", help="also run git revision REV's JAX side by side")
     args = parser.parse_args(argv)
     try:
-        sizes = parse_ints(args.sizes, "--sizes", maze.MIN_SIZE)
-        nums = parse_ints(args.num_envs, "--num-envs")
-        ks = parse_ints(args.agents, "--agents")
+        sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
+        nums = int_list(args.num_envs, "--num-envs")
+        ks = int_list(args.agents, "--agents")
         if args.rounds < 1 or args.repeats < 1 or args.reference_mazes < 1:
             raise ValueError("--rounds, --repeats and --reference-mazes must be at least 1")
     except ValueError as err:

@@ -33,8 +33,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, parse_ints, write_json  # noqa: E402
-from mars_jax import checkpoint, evaluation, policies, rollout  # noqa: E402
+from benchmarks.common import machine, write_json  # noqa: E402
+from mars_jax import checkpoint, evaluation, maze, policies, rollout  # noqa: E402
+from mars_jax.cli import int_list  # noqa: E402
 from mars_jax.types import EnvParams  # noqa: E402
 
 RANGES = (10.0, float("inf"))
@@ -148,8 +149,8 @@ def main(argv=None) -> int:
         ks = sorted({int(n.split("@")[0].split("-")[1]) for run in payload["runs"].values() for n in run})
         return finish(payload, sizes, ks, payload["k"], args.out)
     try:
-        sizes = parse_ints(args.sizes, "--sizes", 15)
-        ks = sorted(set(parse_ints(args.agents, "--agents", 1)))
+        sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
+        ks = sorted(set(int_list(args.agents, "--agents", 1)))
         if ks[0] != 1 or len(ks) < 2:
             raise ValueError(f"--agents must include 1 and another k, got {args.agents!r}")
         if args.episodes < 2:

@@ -26,8 +26,9 @@ import jax.numpy as jnp  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, markdown_table, parse_ints, time_jax, write_json  # noqa: E402
+from benchmarks.common import machine, markdown_table, time_jax, write_json  # noqa: E402
 from mars_jax import rollout, sharding  # noqa: E402
+from mars_jax.cli import int_list  # noqa: E402
 from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv  # noqa: E402
 
 
@@ -82,7 +83,7 @@ def measure(n_dev: int, num_envs: int, size: int, steps: int, repeats: int) -> d
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        counts = parse_ints(args.devices, "--devices")
+        counts = int_list(args.devices, "--devices")
         if max(counts) > len(jax.devices()):
             raise ValueError(f"--devices: JAX sees {len(jax.devices())} devices, asked for {max(counts)}")
         for n in counts:

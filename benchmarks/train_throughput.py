@@ -35,13 +35,13 @@ from benchmarks.common import (  # noqa: E402
     check_revision,
     machine,
     markdown_table,
-    parse_ints,
     run_with_library_of,
     time_jax,
     write_json,
 )
 from mars_jax import config as config_lib  # noqa: E402
 from mars_jax import dqn, networks  # noqa: E402
+from mars_jax.cli import int_list  # noqa: E402
 
 
 def flops_of(fn, *args) -> float:
@@ -191,7 +191,7 @@ def main(argv=None) -> int:
     )
     args = parser.parse_args(argv)
     try:
-        nums = parse_ints(args.num_envs, "--num-envs")
+        nums = int_list(args.num_envs, "--num-envs")
         if args.repeats < 1:
             raise ValueError("--repeats must be at least 1")
         values = config_lib.load_yaml(args.config)

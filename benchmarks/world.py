@@ -4,7 +4,7 @@
     python benchmarks/world.py --sizes 50 --num 64   # quicker
 
 Times exclude compilation (a warm-up call first) and are medians over repeats. The plain
-versions (mars_jax.reference) run on a subset of the same inputs; figures are per item.
+versions (mars_jax.testing.reference) run on a subset of the same inputs; figures are per item.
 Writes JSON (default benchmarks/results/world.json) and prints a Markdown table.
 """
 
@@ -20,8 +20,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, markdown_table, parse_ints, time_jax, time_python, write_json  # noqa: E402
-from mars_jax import lidar, maps, maze, paths, reference  # noqa: E402
+from benchmarks.common import machine, markdown_table, time_jax, time_python, write_json  # noqa: E402
+from mars_jax import lidar, maps, maze, paths  # noqa: E402
+from mars_jax.cli import int_list  # noqa: E402
+from mars_jax.testing import reference  # noqa: E402
 
 WINDOW_BOX = 45  # the local window
 WINDOW_BOUND = 100  # path-length bound of the local-window distance field
@@ -170,7 +172,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="benchmarks/results/world.json")
     args = parser.parse_args(argv)
     try:
-        sizes = parse_ints(args.sizes, "--sizes", maze.MIN_SIZE)
+        sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
         if args.num < 1 or args.plain < 1 or args.repeats < 1:
             raise ValueError("--num, --plain and --repeats must be at least 1")
     except ValueError as err:

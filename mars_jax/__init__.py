@@ -2,24 +2,34 @@
 
 World: ``maze``, ``lidar``, ``maps``, ``paths``. Environment: ``ExplorationEnv``, ``SwarmEnv``,
 ``make``; planners in ``planners``, the reward in ``moves.reward``; whole episodes in ``rollout``.
+
+The names below load on first use, so that a JAX-free module (``mars_jax.cli``) imports
+without JAX.
 """
 
-from mars_jax import lidar, maps, maze, paths
-from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv
-from mars_jax.registry import make
-from mars_jax.types import EnvConfig, EnvParams, EnvState
+from __future__ import annotations
 
-__all__ = [
-    "GREEDY",
-    "EnvConfig",
-    "EnvParams",
-    "EnvState",
-    "ExplorationEnv",
-    "SwarmEnv",
-    "lidar",
-    "make",
-    "maps",
-    "maze",
-    "paths",
-]
+import importlib
+from typing import Any
+
+_LAZY = {
+    "GREEDY": "mars_jax.env",
+    "ExplorationEnv": "mars_jax.env",
+    "SwarmEnv": "mars_jax.env",
+    "make": "mars_jax.registry",
+    "EnvConfig": "mars_jax.types",
+    "EnvParams": "mars_jax.types",
+    "EnvState": "mars_jax.types",
+}
+_SUBMODULES = ("lidar", "maps", "maze", "paths")
+
+__all__ = sorted([*_LAZY, *_SUBMODULES])
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    if name in _SUBMODULES:
+        return importlib.import_module(f"mars_jax.{name}")
+    raise AttributeError(f"module 'mars_jax' has no attribute {name!r}")

@@ -18,13 +18,14 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 from mars_jax import config as config_lib
+from mars_jax.cli import UsageError
 from mars_jax.dqn import DQNConfig, RunnerState
 from mars_jax.env import ExplorationEnv
 
 MODEL_FILE = "model.json"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UsageError):
     """A missing or unreadable checkpoint or model directory (one-line message)."""
 
 

@@ -14,12 +14,13 @@ from typing import Any
 
 import yaml
 
+from mars_jax.cli import UsageError
 from mars_jax.dqn import DQNConfig
 
 FIELDS = {f.name: f for f in dataclasses.fields(DQNConfig)}
 
 
-class ConfigError(ValueError):
+class ConfigError(UsageError):
     """A bad configuration file, key or value (the message is one line)."""
 
 

@@ -9,22 +9,53 @@ when a maze ends. ``jax.vmap`` them over keys and states to run many mazes at on
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from mars_jax import batching, maps, maze, moves, observations, planners, spaces
-from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics, init_agents, zero_metrics
+from mars_jax import batching, lidar, maps, maze, moves, observations, planners, spaces
+from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
 
 
 def _index(tree, i):
+    """Agent ``i`` of a pytree stacked over agents (leading axis k)."""
+    if isinstance(i, int) and jax.tree_util.tree_leaves(tree)[0].shape[0] == 1:
+        return jax.tree_util.tree_map(lambda x: x.reshape(x.shape[1:]), tree)  # see ``_set``
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
 def _set(tree, i, value):
+    """``tree`` with agent ``i`` replaced by ``value``. With one agent the arrays are rebuilt
+    (``value[None]``) rather than updated at index 0: the update made XLA keep the agents'
+    arrays in a layout with the agent axis major, and a layout-changing copy of every map per
+    round followed."""
+    if isinstance(i, int) and jax.tree_util.tree_leaves(tree)[0].shape[0] == 1:
+        return jax.tree_util.tree_map(lambda v: v[None], value)
     return jax.tree_util.tree_map(lambda x, v: x.at[i].set(v), tree, value)
+
+
+def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentState:
+    """Agents at ``starts`` int32[k, 2] with their first scan in their maps."""
+    k = starts.shape[0]
+    empty = jnp.zeros_like(truth)
+    first = jax.vmap(lambda p: lidar.reveal(empty, truth, p, cfg.num_rays, cfg.lidar_range))(starts)
+    return AgentState(
+        pos=starts.astype(jnp.int32),
+        map=first,
+        visited=jnp.zeros((k, cfg.loop_memory, 2), jnp.int32),
+        num_visited=jnp.zeros(k, jnp.int32),
+        last_new=jnp.zeros(k, jnp.int32),
+        scanned=jax.vmap(lambda p: jnp.zeros(truth.shape, jnp.uint8).at[p[0], p[1]].set(1))(starts),
+    )
+
+
+def zero_metrics(k: int) -> Metrics:
+    """Every counter of ``Metrics`` at zero for ``k`` agents."""
+    zi = jnp.zeros(k, jnp.int32)
+    return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi, zi, zi)
 
 
 class _Base:
@@ -57,9 +88,7 @@ class _Base:
 
     def draw_maze(self, key: jax.Array, params: EnvParams) -> jax.Array:
         if params.maze_bank is None:
-            return maze._generate(
-                key, params.loop_fraction, self.cfg.size, self.cfg.width, self.cfg.thickness
-            )
+            return maze.generate(key, self.cfg.size, self.cfg.width, self.cfg.thickness, params.loop_fraction)
         return params.maze_bank[jax.random.randint(key, (), 0, params.maze_bank.shape[0])]
 
     def new_maze(
@@ -150,6 +179,16 @@ class _Base:
         return spaces.Box(low, 1.0, self.observation_shape, jnp.float32)
 
 
+class _Choice(NamedTuple):
+    """An agent's decision in Algorithm 1 (``SwarmEnv._choose``)."""
+
+    agent: AgentState  # with the loop check's memory updated
+    goal: jax.Array  # int32[2] the local goal (unused at a dead end)
+    dead_end: jax.Array  # bool: no frontier in the window (the global planner moves it)
+    fallback: jax.Array  # bool: the action was replaced by the greedy goal (infeasible or a loop)
+    infeasible: jax.Array  # bool: the action's cluster was infeasible
+
+
 class SwarmEnv(_Base):
     """k agents, Algorithm 1 (deploy mode): one ``step`` is one round, agents act in turn.
 
@@ -181,27 +220,9 @@ class SwarmEnv(_Base):
         else:
             explored = self.explored(state.free_known, state.free_total, params)
         plan = planners.local_plan(agent.map, agent.pos, cfg)
-        greedy = action < 0
-        a = jnp.clip(action, 0, cfg.num_actions - 1)
-        dead_end = plan.dead_end
-        feasible = greedy | plan.feasible[a]
-        quiet = agent.last_new == 0
-        looping = ~dead_end & feasible & quiet & planners.was_here(agent, agent.pos)
-        use_greedy = greedy | ~feasible | looping
-        fallback = ~greedy & ~dead_end & (~feasible | looping)
-        goal = jnp.where(use_greedy, plan.greedy_goal, plan.goal[a])
-        # The loop check's memory: append when the last move found nothing, clear when it did.
-        remembered = planners.remember(agent, agent.pos)
-        keep = ~dead_end & feasible & quiet & ~looping
-        agent = jax.tree_util.tree_map(lambda new, old: jnp.where(keep, new, old), remembered, agent)
-        agent = agent.replace(num_visited=jnp.where(~dead_end & feasible & ~quiet, 0, agent.num_visited))
-
-        local_path, local_steps = planners.local_path(plan, goal, cfg)
-        source = jnp.where(dead_end, agent.pos, -1)  # no search unless needed
-        global_path, global_steps, reachable = planners.greedy_global(agent.map, source, cfg)
-        path = jnp.where(dead_end, global_path, local_path)
-        acts = ~explored & (~dead_end | reachable)
-        steps = jnp.where(acts, jnp.where(dead_end, global_steps, local_steps), 0)
+        choice = self._choose(agent, plan, action)
+        path, steps, acts = self._route(choice, plan, explored)
+        agent = choice.agent
         moved = moves.walk(
             state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg, cfg.num_agents > 1
         )
@@ -221,9 +242,9 @@ class SwarmEnv(_Base):
             reward=m.reward.at[i].add(reward),
             steps=walked,
             decisions=m.decisions.at[i].add(one),
-            global_calls=m.global_calls.at[i].add(one * dead_end),
-            fallbacks=m.fallbacks.at[i].add(one * fallback),
-            infeasible=m.infeasible.at[i].add(one * (~greedy & ~dead_end & ~plan.feasible[a])),
+            global_calls=m.global_calls.at[i].add(one * choice.dead_end),
+            fallbacks=m.fallbacks.at[i].add(one * choice.fallback),
+            infeasible=m.infeasible.at[i].add(one * choice.infeasible),
             new_squares=m.new_squares.at[i].add(moved.new),
             new_own=m.new_own.at[i].add(moved.new_own),
         )
@@ -231,6 +252,42 @@ class SwarmEnv(_Base):
             agents=agents, swarm_map=moved.swarm_map, free_known=state.free_known + moved.new_free
         )
         return state.replace(metrics=metrics), reward
+
+    @staticmethod
+    def _choose(agent: AgentState, plan: planners.LocalPlan, action: jax.Array) -> _Choice:
+        """Algorithm 1's choice of goal: the action's cluster, or the greedy local goal for
+        GREEDY, an infeasible action or a loop (the fallbacks); and the loop check's memory."""
+        greedy = action < 0
+        a = jnp.clip(action, 0, plan.feasible.shape[0] - 1)
+        dead_end = plan.dead_end
+        feasible = greedy | plan.feasible[a]
+        quiet = agent.last_new == 0
+        looping = ~dead_end & feasible & quiet & planners.was_here(agent, agent.pos)
+        use_greedy = greedy | ~feasible | looping
+        # The loop check's memory: append when the last move found nothing, clear when it did.
+        remembered = planners.remember(agent, agent.pos)
+        keep = ~dead_end & feasible & quiet & ~looping
+        agent = jax.tree_util.tree_map(lambda new, old: jnp.where(keep, new, old), remembered, agent)
+        agent = agent.replace(num_visited=jnp.where(~dead_end & feasible & ~quiet, 0, agent.num_visited))
+        return _Choice(
+            agent=agent,
+            goal=jnp.where(use_greedy, plan.greedy_goal, plan.goal[a]),
+            dead_end=dead_end,
+            fallback=~greedy & ~dead_end & (~feasible | looping),
+            infeasible=~greedy & ~dead_end & ~plan.feasible[a],
+        )
+
+    def _route(self, choice: _Choice, plan: planners.LocalPlan, explored: jax.Array):
+        """(path, steps, acts): the local path to the chosen goal, or at a dead end the greedy
+        global planner's; no steps once the maze is explored or no frontier is reachable."""
+        cfg, dead_end, pos = self.cfg, choice.dead_end, choice.agent.pos
+        local_path, local_steps = planners.local_path(plan, choice.goal, cfg)
+        source = jnp.where(dead_end, pos, -1)  # no search unless needed
+        global_path, global_steps, reachable = planners.greedy_global(choice.agent.map, source, cfg)
+        path = jnp.where(dead_end, global_path, local_path)
+        acts = ~explored & (~dead_end | reachable)
+        steps = jnp.where(acts, jnp.where(dead_end, global_steps, local_steps), 0)
+        return path, steps, acts
 
     def move_reward(self, moved: moves.Walk, steps: jax.Array, makespan_growth: jax.Array) -> jax.Array:
         """Eq. 1 for a feasible move in the config's readings (``EnvConfig.new_squares`` and
@@ -284,6 +341,36 @@ class SwarmEnv(_Base):
         return self.observe(state), state, rewards, done, info
 
 
+class _LocalMove(NamedTuple):
+    """What the training MDP's local move did (``ExplorationEnv._local_move``)."""
+
+    feasible: jax.Array  # bool: the action's cluster was feasible
+    idle: jax.Array  # bool: feasible with 0 steps (the goal was the agent's own cell)
+    steps: jax.Array  # int32
+    new: jax.Array  # int32 new squares
+    reward: jax.Array  # float32 Eq. 1 (or idle_reward)
+    walk: moves.Walk  # the maps after the walk
+    free_known: jax.Array  # int32 FREE cells known to the swarm after it
+    pos: jax.Array  # int32[2] where the agent stands after it
+    explored: jax.Array  # bool: the coverage is reached
+    plan: planners.LocalPlan  # the local plan there
+    obs: jax.Array  # the observation there
+    dead_end: jax.Array  # bool: no frontier in the window (and the maze goes on)
+
+
+class _Relocation(NamedTuple):
+    """The global planner's walk after a dead end (``ExplorationEnv._relocate_at_dead_end``)."""
+
+    agent_map: jax.Array
+    scanned: jax.Array
+    swarm_map: jax.Array
+    free_known: jax.Array
+    pos: jax.Array
+    steps: jax.Array  # int32: 0 where there was no dead end
+    new: jax.Array
+    reachable: jax.Array  # bool: a frontier cell was reachable
+
+
 class ExplorationEnv(_Base):
     """The paper's single-agent training MDP (``num_agents`` must be 1).
 
@@ -335,61 +422,28 @@ class ExplorationEnv(_Base):
         if not self.cfg.train:
             obs, state, rewards, done, info = self._swarm.step(key, state, jnp.reshape(action, (1,)), params)
             return obs[0], state, rewards[0], done, info
-        cfg = self.cfg
-        action = jnp.clip(jnp.asarray(action, jnp.int32), 0, cfg.num_actions - 1)
-        agent: AgentState = _index(state.agents, 0)
-        plan: planners.LocalPlan = _index(state.plan, 0)  # planned when this state was made
-        feasible = plan.feasible[action]
-        path, steps = planners.local_path(plan, plan.goal[action], cfg)
-        steps = jnp.where(feasible, steps, 0)
-        agent_map, scanned, swarm_map, new, new_free, _ = moves.walk(
-            state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg
-        )
-        free_known = state.free_known + new_free
-        idle = feasible & (steps == 0)  # the goal is the agent's own cell: it does not move
-        move_reward = jnp.where(idle, params.idle_reward, moves.reward(feasible, new, steps, params))
-        pos = jnp.where(feasible, path[steps], agent.pos)
-        explored = self.explored(free_known, state.free_total, params)
-        moved = planners.local_plan(agent_map, pos, cfg)
-        dead_end = moved.dead_end & ~explored
-        # s' before the global planner moves on and before any new maze.
-        moved_obs, moved_mask = self.view(agent_map, pos, moved), moved.frontier
-        moved_greedy = jnp.where(moved.dead_end, -1, moved.greedy_action)
-
-        # A dead end: the greedy global planner moves the agent on.
-        g_path, g_steps, reachable = planners.greedy_global(agent_map, jnp.where(dead_end, pos, -1), cfg)
-        g_steps = jnp.where(dead_end, g_steps, 0)
-        agent_map, scanned, swarm_map, g_new, g_free, _ = moves.walk(
-            state.truth, agent_map, scanned, swarm_map, g_path, g_steps, cfg
-        )
-        free_known = free_known + g_free
-        pos = jnp.where(dead_end & reachable, g_path[g_steps], pos)
-        coverage = free_known / jnp.maximum(state.free_total, 1)
-        relocation = (g_new - g_steps).astype(jnp.float32)
+        action = jnp.clip(jnp.asarray(action, jnp.int32), 0, self.cfg.num_actions - 1)
+        move = self._local_move(state, action, params)
+        reloc = self._relocate_at_dead_end(state, move)
+        relocation = (reloc.new - reloc.steps).astype(jnp.float32)
         charge = jnp.asarray(params.charge_relocation, bool)
-        reward = move_reward + jnp.where(charge & dead_end, relocation, 0.0)
-
-        m = state.metrics
-        metrics = Metrics(
-            reward=m.reward + move_reward + relocation,
-            steps=m.steps + steps + g_steps,
-            decisions=m.decisions + 1,
-            global_calls=m.global_calls + dead_end.astype(jnp.int32),
-            fallbacks=m.fallbacks,
-            infeasible=m.infeasible + (~feasible).astype(jnp.int32),
-            new_squares=m.new_squares + new + g_new,
-            new_own=m.new_own + new + g_new,  # one agent: G_i is U
-        )
-        agent = agent.replace(map=agent_map, scanned=scanned, pos=pos, last_new=new)
+        reward = move.reward + jnp.where(charge & move.dead_end, relocation, 0.0)
+        metrics = self._count(state.metrics, move, reloc, relocation)
         rounds = state.round + 1
-        maze_over = self.explored(free_known, state.free_total, params) | (dead_end & ~reachable)
-        terminated = jnp.where(charge, maze_over, explored | dead_end)
+        maze_over = self.explored(reloc.free_known, state.free_total, params) | (
+            move.dead_end & ~reloc.reachable
+        )
+        terminated = jnp.where(charge, maze_over, move.explored | move.dead_end)
         truncated = ~terminated & (rounds >= params.max_rounds)
         maze_done = maze_over | truncated
+        coverage = reloc.free_known / jnp.maximum(state.free_total, 1)  # of this maze
+        agent = _index(state.agents, 0).replace(
+            map=reloc.agent_map, scanned=reloc.scanned, pos=reloc.pos, last_new=move.new
+        )
         state = state.replace(
             agents=_set(state.agents, 0, agent),
-            swarm_map=swarm_map,
-            free_known=free_known,
+            swarm_map=reloc.swarm_map,
+            free_known=reloc.free_known,
             metrics=metrics,
             round=rounds,
         )
@@ -397,28 +451,93 @@ class ExplorationEnv(_Base):
         # The next decision's plan and observation: those after the move, unless the global
         # planner moved the agent on or a new maze began (only those items plan and observe
         # again: batching.where_needed).
-        relocated = dead_end | maze_done
+        relocated = move.dead_end | maze_done
         grid, pos = state.agents.map[0], state.agents.pos[0]
-        plan = planners.replan(relocated, grid, pos, moved, cfg)
+        plan = planners.replan(relocated, grid, pos, move.plan, self.cfg)
         state = state.replace(plan=jax.tree_util.tree_map(lambda x: x[None], plan))
-        obs = batching.where_needed(self.view, relocated, moved_obs, grid, pos, plan)
-        go_on = charge & dead_end & ~maze_done  # s' is the next decision
+        obs = batching.where_needed(self.view, relocated, move.obs, grid, pos, plan)
+        go_on = charge & move.dead_end & ~maze_done  # s' is the next decision
+        moved_greedy = jnp.where(move.plan.dead_end, -1, move.plan.greedy_action)
         info = {
             "terminated": terminated,
             "truncated": truncated,
             "maze_done": maze_done,
-            "feasible": feasible,
-            "idle": idle,
-            "new_squares": new,
-            "steps": steps,
-            "dead_end": dead_end,
-            "relocation_reward": jnp.where(dead_end, relocation, 0.0),
+            "feasible": move.feasible,
+            "idle": move.idle,
+            "new_squares": move.new,
+            "steps": move.steps,
+            "dead_end": move.dead_end,
+            "relocation_reward": jnp.where(move.dead_end, relocation, 0.0),
             "coverage": coverage,
             "metrics": metrics,
-            "final_observation": jnp.where(go_on, obs, moved_obs),
-            "final_mask": jnp.where(go_on, state.plan.frontier[0], moved_mask),
+            "final_observation": jnp.where(go_on, obs, move.obs),
+            "final_mask": jnp.where(go_on, plan.frontier, move.plan.frontier),
             "final_greedy_action": jnp.where(
-                go_on, jnp.where(state.plan.dead_end[0], -1, state.plan.greedy_action[0]), moved_greedy
+                go_on, jnp.where(plan.dead_end, -1, plan.greedy_action), moved_greedy
             ),
         }
         return obs, state, reward, terminated | truncated, info
+
+    def _local_move(self, state: EnvState, action: jax.Array, params: EnvParams) -> _LocalMove:
+        """The agent walks to cluster ``action``'s goal (an infeasible action stays), scanning."""
+        cfg = self.cfg
+        agent: AgentState = _index(state.agents, 0)
+        plan: planners.LocalPlan = _index(state.plan, 0)  # planned when this state was made
+        feasible = plan.feasible[action]
+        path, steps = planners.local_path(plan, plan.goal[action], cfg)
+        steps = jnp.where(feasible, steps, 0)
+        walked = moves.walk(state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg)
+        free_known = state.free_known + walked.new_free
+        idle = feasible & (steps == 0)  # the goal is the agent's own cell: it does not move
+        reward = jnp.where(idle, params.idle_reward, moves.reward(feasible, walked.new, steps, params))
+        pos = jnp.where(feasible, path[steps], agent.pos)
+        explored = self.explored(free_known, state.free_total, params)
+        after = planners.local_plan(walked.agent_map, pos, cfg)
+        return _LocalMove(
+            feasible=feasible,
+            idle=idle,
+            steps=steps,
+            new=walked.new,
+            reward=reward,
+            walk=walked,
+            free_known=free_known,
+            pos=pos,
+            explored=explored,
+            plan=after,
+            obs=self.view(walked.agent_map, pos, after),  # s' before any relocation or new maze
+            dead_end=after.dead_end & ~explored,
+        )
+
+    def _relocate_at_dead_end(self, state: EnvState, move: _LocalMove) -> _Relocation:
+        """At a dead end the greedy global planner walks the agent on (elsewhere: no walk)."""
+        cfg, dead_end = self.cfg, move.dead_end
+        path, steps, reachable = planners.greedy_global(
+            move.walk.agent_map, jnp.where(dead_end, move.pos, -1), cfg
+        )
+        steps = jnp.where(dead_end, steps, 0)
+        w = move.walk
+        walked = moves.walk(state.truth, w.agent_map, w.scanned, w.swarm_map, path, steps, cfg)
+        return _Relocation(
+            agent_map=walked.agent_map,
+            scanned=walked.scanned,
+            swarm_map=walked.swarm_map,
+            free_known=move.free_known + walked.new_free,
+            pos=jnp.where(dead_end & reachable, path[steps], move.pos),
+            steps=steps,
+            new=walked.new,
+            reachable=reachable,
+        )
+
+    @staticmethod
+    def _count(m: Metrics, move: _LocalMove, reloc: _Relocation, relocation: jax.Array) -> Metrics:
+        """The maze's counters after one transition (a move and any relocation)."""
+        return Metrics(
+            reward=m.reward + move.reward + relocation,
+            steps=m.steps + move.steps + reloc.steps,
+            decisions=m.decisions + 1,
+            global_calls=m.global_calls + move.dead_end.astype(jnp.int32),
+            fallbacks=m.fallbacks,
+            infeasible=m.infeasible + (~move.feasible).astype(jnp.int32),
+            new_squares=m.new_squares + move.new + reloc.new,
+            new_own=m.new_own + move.new + reloc.new,  # one agent: G_i is U
+        )

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from mars_jax import policies, rollout, sharding
+from mars_jax import cli, maze, policies, rollout, sharding
 from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvConfig, EnvParams
 
@@ -172,27 +172,24 @@ def single_agent_report(
 def main(argv=None) -> int:
     """``python -m mars_jax.evaluation [MODEL] --sizes 50,100,200 --episodes 64``: the model's
     quality numbers (rl-1 and random-feasible-1 against greedy-1, train-mode infeasible rate)."""
-    import argparse
     import json
-    import sys
 
     from mars_jax import checkpoint
 
-    parser = argparse.ArgumentParser(prog="python -m mars_jax.evaluation", description=main.__doc__)
+    parser = cli.Parser(prog="python -m mars_jax.evaluation", description=main.__doc__)
     parser.add_argument("model", nargs="?", default="checkpoints/default")
     parser.add_argument("--sizes", default="50,100,200")
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--out", default=None, help="JSON file for the numbers")
-    args = parser.parse_args(argv)
     try:
-        sizes = [int(s) for s in args.sizes.split(",")]
-        if min(sizes) < 15 or args.episodes < 2:
-            raise ValueError("sizes must be >= 15 and --episodes >= 2")
+        args = parser.parse_args(argv)
+        sizes = cli.int_list(args.sizes, "--sizes", maze.MIN_SIZE)
+        if args.episodes < 2:
+            raise cli.UsageError(f"--episodes must be at least 2, got {args.episodes}")
         cfg, net_params, meta = checkpoint.load_model(args.model)
-    except (ValueError, checkpoint.CheckpointError) as e:
-        print(f"evaluation: error: {e}", file=sys.stderr)
-        return 2
+    except cli.UsageError as e:  # CheckpointError is one
+        return cli.fail("evaluation", e)
     rows = []
     for size in sizes:
         start = time.perf_counter()
@@ -210,10 +207,6 @@ def main(argv=None) -> int:
         with open(args.out, "w") as f:
             json.dump({"model": str(args.model), "meta": meta, "rows": rows}, f, indent=2)
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
 
 
 def make_validator(config: Any, key: jax.Array, episodes: int, steps: int = 50):
@@ -247,3 +240,7 @@ def make_validator(config: Any, key: jax.Array, episodes: int, steps: int = 50):
         }
 
     return validate
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -70,7 +70,8 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
     idx = jnp.arange(n)
     steps = steps[:, None]
     stops = (idx >= 1) & (idx <= steps) & ((idx % cfg.scan_stride == 0) | (idx == steps))
-    todo = stops & ~scanned[items[:, None], path[..., 0], path[..., 1]]
+    seen = scanned[items[:, None], path[..., 0], path[..., 1]] != 0
+    todo = stops & ~seen
     rank = jnp.cumsum(todo, axis=1) - 1
     order = jnp.zeros((b, n), jnp.int32).at[items[:, None], jnp.where(todo, rank, n)].set(idx, mode="drop")
     count = jnp.sum(todo, axis=1, dtype=jnp.int32)
@@ -79,12 +80,8 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
     radius = lidar.ray_table(cfg.num_rays, cfg.lidar_range).radius
     side = 2 * radius + 1
 
-    def fresh_in(grid, codes, cell):
-        before = maps.crop(grid, cell, side, maps.WALL)  # off the grid: not new
-        return (codes != maps.UNKNOWN) & (before == maps.UNKNOWN)
-
-    def tier(m: int, end: jax.Array):
-        """Scans j (from the carry's) up to ``end`` of the ``m`` items with the most scans."""
+    def scan(m: int):
+        """One scan j (the carry's) of the ``m`` items with the most scans."""
         who = perm[:m]
         left = desc[:m]
 
@@ -95,18 +92,23 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
                 truth[who], cell, cfg.num_rays, cfg.lidar_range
             )
             codes = jnp.where((j < left)[:, None, None], codes, maps.UNKNOWN)  # done: merge nothing
-            fresh = jax.vmap(fresh_in)(swarm_map[who], codes, cell)
+            at = _patch_at(who, cell, side, swarm_map.shape[1:])
+            before = _read(swarm_map, at)  # off the grid: WALL, never new
+            fresh = (codes != maps.UNKNOWN) & (before == maps.UNKNOWN)
             new = new.at[who].add(jnp.sum(fresh, axis=(1, 2), dtype=jnp.int32))
             free = fresh & (codes == maps.FREE)
             new_free = new_free.at[who].add(jnp.sum(free, axis=(1, 2), dtype=jnp.int32))
+            # Writing the merged patch (read, then written: the write depends on the read) lets
+            # XLA update the maps in place; a scatter-max beside a separate read copied them.
+            swarm_map = _write(swarm_map, at, maps.merge(before, codes))
+            own_before = _read(agent_map, at)
             if count_own:
-                own = jax.vmap(fresh_in)(agent_map[who], codes, cell)
+                own = (codes != maps.UNKNOWN) & (own_before == maps.UNKNOWN)
                 new_own = new_own.at[who].add(jnp.sum(own, axis=(1, 2), dtype=jnp.int32))
-            agent_map = _merge_rows(agent_map, who, codes, cell)
-            swarm_map = _merge_rows(swarm_map, who, codes, cell)
+            agent_map = _write(agent_map, at, maps.merge(own_before, codes))
             return j + 1, agent_map, swarm_map, new, new_free, new_own
 
-        return lambda s: jax.lax.while_loop(lambda s: s[0] < end, body, s)
+        return body
 
     sizes = [b]
     while sizes[-1] // 2 >= MIN_TIER:
@@ -117,23 +119,42 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
         # Tier m serves the scans at which at most m items still scan: it ends where the
         # (next tier's size)-th item has no scan left.
         end = desc[sizes[t + 1]] if t + 1 < len(sizes) else desc[0]
-        state = tier(m, end)(state)
+        state = jax.lax.while_loop(lambda s, end=end: s[0] < end, scan(m), state)
     _, agent_map, swarm_map, new, new_free, new_own = state
-    scanned = scanned.at[items[:, None], path[..., 0], path[..., 1]].max(stops)
+    # ``| seen``: the write depends on the read, so XLA updates ``scanned`` in place (a write
+    # independent of the read above made it copy the batch's whole array first).
+    scanned = scanned.at[items[:, None], path[..., 0], path[..., 1]].max((stops | seen).astype(scanned.dtype))
     return Walk(agent_map, scanned, swarm_map, new, new_free, new_own if count_own else new)
 
 
-def _merge_rows(grids: jax.Array, who: jax.Array, codes: jax.Array, cells: jax.Array) -> jax.Array:
-    """``lidar.merge_patch`` of patch ``codes[i]`` at ``cells[i]`` into ``grids[who[i]]``
-    (grids int8[B, L, L]), in place; off-grid cells drop."""
-    _, h, w = grids.shape
-    radius = codes.shape[1] // 2
-    offs = jnp.arange(codes.shape[1]) - radius
-    rows = cells[:, 0, None] + offs  # [m, P]
-    cols = cells[:, 1, None] + offs
-    rows = jnp.where((rows >= 0) & (rows < h), rows, h)  # h is out of bounds: dropped
-    cols = jnp.where((cols >= 0) & (cols < w), cols, w)
-    return grids.at[who[:, None, None], rows[:, :, None], cols[:, None, :]].max(codes, mode="drop")
+class _PatchAt(NamedTuple):
+    """Where a [m, P, P] patch centred on each item's cell lies in the batch's maps."""
+
+    item: jax.Array  # int32[m, 1, 1] the maps' batch index
+    rows: jax.Array  # int32[m, P, 1] row, clipped to the grid
+    cols: jax.Array  # int32[m, 1, P] column, clipped
+    inside: jax.Array  # bool[m, P, P] on the grid
+
+
+def _patch_at(who: jax.Array, cells: jax.Array, side: int, shape: tuple[int, int]) -> _PatchAt:
+    h, w = shape
+    offs = jnp.arange(side) - side // 2
+    rows, cols = cells[:, 0, None] + offs, cells[:, 1, None] + offs  # [m, P]
+    inside = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
+    rows, cols = jnp.clip(rows, 0, h - 1), jnp.clip(cols, 0, w - 1)
+    return _PatchAt(who[:, None, None], rows[:, :, None], cols[:, None, :], inside)
+
+
+def _read(grids: jax.Array, at: _PatchAt) -> jax.Array:
+    """The patches of ``grids`` int8[B, L, L] at ``at``; off the grid reads WALL."""
+    return jnp.where(at.inside, grids[at.item, at.rows, at.cols], maps.WALL).astype(grids.dtype)
+
+
+def _write(grids: jax.Array, at: _PatchAt, patch: jax.Array) -> jax.Array:
+    """``grids`` with the patches written at ``at`` (off-grid cells dropped), in place."""
+    h = grids.shape[1]
+    rows = jnp.where(at.inside, at.rows, h)  # h is out of bounds: dropped
+    return grids.at[at.item, rows, at.cols].set(patch, mode="drop")
 
 
 def reward(feasible: jax.Array, new_squares: jax.Array, steps: jax.Array, params: EnvParams) -> jax.Array:

@@ -267,7 +267,7 @@ def nearest_target(
 
 # --------------------------------------------------------------------------- shortest path
 
-_MOVES = ((-1, 0), (0, -1), (0, 1), (1, 0))  # trace-back preference: up, left, right, down
+_NEIGHBOURS = ((-1, 0), (0, -1), (0, 1), (1, 0))  # trace-back preference: up, left, right, down
 
 
 def _path_core(free, source, goal_mask, max_len: int, keep: int | None = None):
@@ -305,7 +305,7 @@ def _path_core(free, source, goal_mask, max_len: int, keep: int | None = None):
     init = (jnp.int32(0), front0, start, zeros, zeros, hit0, found0, jnp.zeros(b, jnp.int32), alive0)
     _, _, seen, lo, hi, hit, found, length, _ = jax.lax.while_loop(cond, body, init)
     target = jnp.where(found[:, None], _first_cells(hit), source)
-    moves = jnp.array(_MOVES, jnp.int32)
+    moves = jnp.array(_NEIGHBOURS, jnp.int32)
 
     def trace(seen, lo, hi, found, length, source, target):
         def layer(cell):
@@ -375,7 +375,7 @@ def trace_field(field: jax.Array, goal: jax.Array, max_len: int) -> jax.Array:
     ``shortest_path`` (up, left, right, down), hence the same path.
     """
     s0, s1 = field.shape
-    moves = jnp.array(_MOVES, jnp.int32)
+    moves = jnp.array(_NEIGHBOURS, jnp.int32)
     length = field[goal[0], goal[1]]
 
     def dist_at(c):

@@ -10,7 +10,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-SYSTEMS = ("greedy-1", "rl-1", "greedy-k", "MARS-k")
+from mars_jax.evaluation import SYSTEMS  # noqa: E402
+
 STYLE = {"greedy-1": "o--", "rl-1": "s--", "greedy-k": "^-", "MARS-k": "D-"}
 
 

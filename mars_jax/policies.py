@@ -1,7 +1,7 @@
 """Policies for ``rollout.rollout`` (``policy(obs [k, 45, 45, C], state) -> int32[k]``) and the
 train-mode checks of a trained network.
 
-- ``greedy`` (in ``rollout``): the greedy local planner, every agent.
+- ``greedy_policy``: the greedy local planner, every agent (``rollout``'s default).
 - ``q_argmax(network, params, env, masked)``: the trained local planner (argmax of the
   Q-values, among the frontier clusters when ``masked``); with ``SwarmEnv`` the fallbacks of
   Algorithm 1 apply (rl-1, MARS-k). ``trained(config, params, env)`` builds it from a run's
@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 
 from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv
-from mars_jax.rollout import greedy_policy
 from mars_jax.types import EnvParams, EnvState
 
 Policy = Callable[[jax.Array, EnvState], jax.Array]
@@ -37,6 +36,11 @@ __all__ = [
 
 
 OWN_CLUSTER = 12  # with the default 5x5 clusters, the one that holds the agent
+
+
+def greedy_policy(obs: jax.Array, state: EnvState) -> jax.Array:
+    """The greedy local planner for every agent."""
+    return jnp.full(state.agents.pos.shape[0], GREEDY, jnp.int32)
 
 
 def q_argmax(network: nn.Module, params: Any, env: SwarmEnv | None = None, masked: bool = False) -> Policy:

@@ -46,7 +46,7 @@ def _blend(img: np.ndarray, mask: np.ndarray, colour: np.ndarray, cell_px: int, 
 
 
 def trail_codes(walked: np.ndarray | jax.Array) -> jax.Array:
-    """int8[L, L] from bool[k, L, L] (the agents' ``scanned`` cells, i.e. where they walked):
+    """int8[L, L] from bool or uint8 [k, L, L] (the agents' ``scanned`` cells, i.e. where they walked):
     0 where no agent walked, else 1 + the lowest index of an agent that did."""
     walked = jnp.asarray(walked)
     first = jnp.argmax(walked, axis=0).astype(jnp.int8)

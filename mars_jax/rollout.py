@@ -7,13 +7,9 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from mars_jax.env import GREEDY, SwarmEnv
+from mars_jax.env import SwarmEnv
+from mars_jax.policies import greedy_policy
 from mars_jax.types import EnvParams, EnvState
-
-
-def greedy_policy(obs: jax.Array, state: EnvState) -> jax.Array:
-    """The greedy local planner for every agent."""
-    return jnp.full(state.agents.pos.shape[0], GREEDY, jnp.int32)
 
 
 def episode_metrics(state: EnvState, terminated: jax.Array) -> dict[str, jax.Array]:

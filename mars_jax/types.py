@@ -6,14 +6,10 @@ import dataclasses
 from typing import Any
 
 import chex
-import jax
-import jax.numpy as jnp
 from flax import struct
 
 from mars_jax import lidar, maps, maze, observations
-
-# The swarm rules' readings (``EnvConfig``): the first choice of each is SPEC's.
-READINGS = {"new_squares": ("swarm", "own"), "step_cost": ("total", "makespan"), "stop": ("swarm", "own")}
+from mars_jax.readings import COMM_RANGE, READINGS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +112,7 @@ class EnvParams:
     (swarm) or decisions (single agent) before the maze is truncated; infeasible_reward: the
     reward of an infeasible action (-10); idle_reward: in the training MDP, the reward of a
     feasible action whose goal is the agent's own cell (a move of 0 steps: 0 by Eq. 1; the
-    README's training notes say what -10 did); charge_relocation: in the training MDP, a
+    training notes in docs/training.md say what -10 did); charge_relocation: in the training MDP, a
     move that reaches a dead end also earns the greedy global planner's walk (its new squares
     minus its steps) and does not end the local episode (it bootstraps from where the planner
     takes the agent), so that the training return equals the evaluation reward (False: the
@@ -124,7 +120,7 @@ class EnvParams:
     """
 
     coverage: float = 0.8
-    comm_range: float = 10.0
+    comm_range: float = COMM_RANGE
     max_rounds: int = 2000
     infeasible_reward: float = -10.0
     idle_reward: float = 0.0
@@ -147,7 +143,10 @@ class AgentState:
     visited: chex.Array  # int32[M, 2] positions since the last move that found new squares
     num_visited: chex.Array  # int32 positions appended since then (ring buffer of M slots)
     last_new: chex.Array  # int32 new squares found by the last move
-    scanned: chex.Array  # bool[L, L] cells this agent has scanned from (a rescan finds nothing)
+    # uint8[L, L] 1 where this agent has scanned from (a rescan finds nothing); uint8, not bool:
+    # XLA on CPU copied the batch's bool maps about 10x slower than bytes (docs/benchmarks.md,
+    # environment throughput).
+    scanned: chex.Array
 
 
 @struct.dataclass
@@ -179,23 +178,3 @@ class EnvState:
     # ExplorationEnv (training MDP): the agent's local plan at its current cell, planned when
     # the state was made and handed on to the next decision (leading axis 1). SwarmEnv: None.
     plan: Any = None
-
-
-def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentState:
-    """Agents at ``starts`` int32[k, 2] with their first scan in their maps."""
-    k = starts.shape[0]
-    empty = jnp.zeros_like(truth)
-    first = jax.vmap(lambda p: lidar.reveal(empty, truth, p, cfg.num_rays, cfg.lidar_range))(starts)
-    return AgentState(
-        pos=starts.astype(jnp.int32),
-        map=first,
-        visited=jnp.zeros((k, cfg.loop_memory, 2), jnp.int32),
-        num_visited=jnp.zeros(k, jnp.int32),
-        last_new=jnp.zeros(k, jnp.int32),
-        scanned=jax.vmap(lambda p: jnp.zeros(truth.shape, bool).at[p[0], p[1]].set(True))(starts),
-    )
-
-
-def zero_metrics(k: int) -> Metrics:
-    zi = jnp.zeros(k, jnp.int32)
-    return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi, zi, zi)

@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps, reference
+from mars_jax import maps
 from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv
+from mars_jax.testing import reference
 
 F, W, U = maps.FREE, maps.WALL, maps.UNKNOWN
 L = 45

@@ -15,8 +15,9 @@ import pytest
 from PIL import Image
 
 import eval as eval_cli
-from mars_jax import evaluation, maps, reference, rollout
+from mars_jax import cli, evaluation, maps, rollout
 from mars_jax.env import SwarmEnv
+from mars_jax.testing import reference
 from mars_jax.types import EnvParams
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -177,7 +178,7 @@ def test_interrupt_keeps_the_finished_systems(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(evaluation, "timed_rollout", fake)
     out = tmp_path / "out"
     rc = eval_cli.main(["--sizes", "15", "--episodes", "2", "--out", str(out), "--no-progress"])
-    assert rc == eval_cli.EXIT_INTERRUPTED and "interrupted" in capsys.readouterr().err
+    assert rc == cli.EXIT_INTERRUPTED and "interrupted" in capsys.readouterr().err
     payload = json.loads((out / "results.json").read_text())
     assert not payload["complete"] and list(payload["results"]["15"]) == ["greedy-1", "rl-1"]
     assert payload["results"]["15"]["rl-1"]["metrics"]["reward"]["mean"] == 2.5
@@ -222,7 +223,7 @@ def test_bad_input_one_line_exit_2(case, tmp_path, capsys):
     argv = [a.format(**subs) for a in argv]
     if "--out" not in argv:
         argv += ["--out", str(tmp_path / "new")]
-    assert eval_cli.main(argv) == eval_cli.EXIT_USAGE
+    assert eval_cli.main(argv) == cli.EXIT_USAGE
     err = capsys.readouterr().err.strip()
     assert err.startswith("eval.py: error: ") and message in err and "\n" not in err, err
     assert not (tmp_path / "new").exists()

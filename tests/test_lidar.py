@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import lidar, maps, maze, reference
+from mars_jax import lidar, maps, maze
+from mars_jax.testing import reference
 
 F, W = maps.FREE, maps.WALL
 

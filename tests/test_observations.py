@@ -9,8 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps, observations, paths, reference
+from mars_jax import maps, observations, paths
 from mars_jax.env import ExplorationEnv, SwarmEnv
+from mars_jax.testing import reference
 
 SIZE = 41
 

@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mars_jax import maps, maze, paths, reference
+from mars_jax import maps, maze, paths
+from mars_jax.testing import reference
 
 SHAPE = (23, 70)  # not a multiple of 32 wide: exercises the last packed word
 BOUND = 200

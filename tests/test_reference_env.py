@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import reference
 from mars_jax.env import ExplorationEnv, SwarmEnv
+from mars_jax.testing import reference
 
 # The swarm rules' other readings (EnvConfig.new_squares / step_cost / stop, EnvParams.comm_range).
 OTHER_READINGS = dict(new_squares="own", step_cost="makespan", stop="own")

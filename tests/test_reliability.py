@@ -20,7 +20,7 @@ import yaml
 from tiny import TINY as TINY_BASE
 
 import train as train_cli
-from mars_jax import checkpoint
+from mars_jax import checkpoint, cli
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -127,7 +127,7 @@ def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, capsys):
     run_dir = tmp_path / "run"
     # An absurd learning rate: the parameters overflow within a few gradient steps.
     config = write_config(tmp_path / "nan.yaml", learning_rate=1e30, learning_starts=16, total_steps=4 * 40)
-    assert run("--config", config, "--run-dir", run_dir) == train_cli.EXIT_DIVERGED
+    assert run("--config", config, "--run-dir", run_dir) == cli.EXIT_DIVERGED
     err = capsys.readouterr().err.strip()
     assert err.startswith("train.py: error: ") and "NaN or infinite at iteration" in err and "\n" not in err
     mngr = checkpoint.manager(run_dir / "checkpoints")

@@ -8,7 +8,7 @@ from PIL import Image
 
 from mars_jax import render, rollout
 from mars_jax.env import SwarmEnv
-from mars_jax.rollout import greedy_policy
+from mars_jax.policies import greedy_policy
 
 
 def _state(size=21, k=2):

@@ -18,7 +18,7 @@ import yaml
 from tiny import TINY
 
 import train as train_cli
-from mars_jax import checkpoint, dqn
+from mars_jax import checkpoint, cli, dqn
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -189,7 +189,7 @@ def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config, capsys):
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == train_cli.EXIT_INTERRUPTED, err
+    assert proc.returncode == cli.EXIT_INTERRUPTED, err
     assert "checkpoint saved" in out and "--resume" in out
     saved = checkpoint.manager(run_dir / "checkpoints").latest_step()
     assert saved is not None and saved >= 2

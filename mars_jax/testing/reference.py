@@ -143,7 +143,7 @@ def lidar_reveal(grid: np.ndarray, truth: np.ndarray, pos, num_rays: int = 64, m
 
 # --------------------------------------------------------------------------- BFS
 
-_MOVES = ((-1, 0), (0, -1), (0, 1), (1, 0))
+_NEIGHBOURS = ((-1, 0), (0, -1), (0, 1), (1, 0))  # also the trace-back preference, as in mars_jax.paths
 
 
 def bfs_distances(free: np.ndarray, source, max_dist: int | None = None) -> np.ndarray:
@@ -162,7 +162,7 @@ def bfs_distances(free: np.ndarray, source, max_dist: int | None = None) -> np.n
         d = dist_l[r][c]
         if max_dist is not None and d >= max_dist:
             continue
-        for dr, dc in _MOVES:
+        for dr, dc in _NEIGHBOURS:
             nr, nc = r + dr, c + dc
             if 0 <= nr < h and 0 <= nc < w and free_l[nr][nc] and dist_l[nr][nc] < 0:
                 dist_l[nr][nc] = d + 1
@@ -192,7 +192,7 @@ def nearest_target(free: np.ndarray, target: np.ndarray, source, max_dist: int |
             break
         nxt = []
         for r, c in layer:
-            for dr, dc in _MOVES:
+            for dr, dc in _NEIGHBOURS:
                 nr, nc = r + dr, c + dc
                 if 0 <= nr < h and 0 <= nc < w and free_l[nr][nc] and not seen[nr][nc]:
                     seen[nr][nc] = True
@@ -213,9 +213,6 @@ def frontier(grid: np.ndarray) -> np.ndarray:
 # The environment of mars_jax.env in plain NumPy / Python, one agent decision at a time.
 
 
-_TRACE = ((-1, 0), (0, -1), (0, 1), (1, 0))  # trace-back preference, as in mars_jax.paths
-
-
 def crop(grid: np.ndarray, center, size: int, fill) -> np.ndarray:
     half = size // 2
     out = np.full((size, size), fill, grid.dtype)
@@ -234,7 +231,7 @@ def trace_back(dist: np.ndarray, goal) -> list[tuple[int, int]]:
     path = [cell]
     h, w = dist.shape
     while d > 0:
-        for dr, dc in _TRACE:
+        for dr, dc in _NEIGHBOURS:
             r, c = cell[0] + dr, cell[1] + dc
             if 0 <= r < h and 0 <= c < w and dist[r, c] == d - 1:
                 cell, d = (r, c), d - 1

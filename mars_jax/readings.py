@@ -1,0 +1,12 @@
+"""The readings of the paper's swarm rules that SPEC leaves open (``EnvConfig.new_squares``,
+``step_cost``, ``stop`` and ``EnvParams.comm_range``; docs/evaluation.md, "Readings of the swarm figures").
+
+JAX-free, so that ``eval.py`` builds its flags from it without loading JAX.
+"""
+
+from __future__ import annotations
+
+# Each reading's choices; the first is SPEC's.
+READINGS = {"new_squares": ("swarm", "own"), "step_cost": ("total", "makespan"), "stop": ("swarm", "own")}
+COMM_RANGE = 10.0  # SPEC's rendez-vous range (cells)
+SPEC_READINGS = {**{name: choices[0] for name, choices in READINGS.items()}, "comm_range": COMM_RANGE}

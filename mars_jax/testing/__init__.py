@@ -1,0 +1,2 @@
+"""Code that serves the tests and benchmarks, not the library: ``reference``, the same world
+and environment in plain NumPy/Python (the tests' oracle and the benchmarks' baseline)."""
