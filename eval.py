@@ -40,6 +40,12 @@ CLAIMS = [
     ("MARS-k / greedy-1 time (makespan)", "MARS-k", "greedy-1", "makespan", 0.15),
     ("rl-1 / greedy-1 reward", "rl-1", "greedy-1", "reward", 1.25 / 1.45),
 ]
+READING_HELP = {
+    "new_squares": "Eq. 1's new squares: new to the swarm map, or to the mover's own map",
+    "step_cost": "Eq. 1's steps: every agent's own, or the growth of the swarm's makespan",
+    "comm_range": "rendez-vous range in cells ('inf': unlimited)",
+    "stop": "the maze ends at the swarm map's coverage, or when every agent's own map reaches it",
+}
 AGREE = 0.15  # a ratio within 15% of the paper's is reported as agreeing
 
 
@@ -55,30 +61,10 @@ def build_parser() -> Parser:
         "readings of the swarm's rules (SPEC's are the defaults; docs/evaluation.md, 'Readings of the swarm "
         "figures')"
     )
-    readings.add_argument(
-        "--new-squares",
-        choices=READINGS["new_squares"],
-        default=SPEC_READINGS["new_squares"],
-        help="Eq. 1's new squares: new to the swarm map, or to the mover's own map",
-    )
-    readings.add_argument(
-        "--step-cost",
-        choices=READINGS["step_cost"],
-        default=SPEC_READINGS["step_cost"],
-        help="Eq. 1's steps: every agent's own, or the growth of the swarm's makespan",
-    )
-    readings.add_argument(
-        "--comm-range",
-        type=float,
-        default=SPEC_READINGS["comm_range"],
-        help="rendez-vous range in cells ('inf': unlimited)",
-    )
-    readings.add_argument(
-        "--stop",
-        choices=READINGS["stop"],
-        default=SPEC_READINGS["stop"],
-        help="the maze ends at the swarm map's coverage, or when every agent's own map reaches it",
-    )
+    for name, help_text in READING_HELP.items():
+        kind = {"type": float} if name == "comm_range" else {"choices": READINGS[name]}
+        flag = "--" + name.replace("_", "-")
+        readings.add_argument(flag, default=SPEC_READINGS[name], help=help_text, **kind)
     p.add_argument("--max-rounds", type=int, default=None, help="round limit per maze (default 40 * size)")
     p.add_argument("--seed", type=int, default=0, help="mazes and starts (per size: fold_in(seed, size))")
     p.add_argument("--out", default="results/eval", help="output directory (must be new or empty)")

@@ -76,6 +76,24 @@ def clusters(window: jax.Array, per_side: int = CLUSTERS_PER_SIDE) -> jax.Array:
     return blocks.reshape(*window.shape[:-2], per_side * per_side, c, c)
 
 
+def cluster_min(window: jax.Array, per_side: int = CLUSTERS_PER_SIDE) -> jax.Array:
+    """Per cluster, the minimum of a square window [S, S]: [per_side**2] (as ``clusters(window)
+    .reshape(per_side**2, -1).min(1)``, without materialising the clusters)."""
+    return _per_cluster(window, per_side).min(axis=(1, 3)).reshape(per_side * per_side)
+
+
+def cluster_sum(window: jax.Array, per_side: int = CLUSTERS_PER_SIDE) -> jax.Array:
+    """Per cluster, the int32 sum of a square window [S, S] (bool or integer): [per_side**2]."""
+    return _per_cluster(window.astype(jnp.int32), per_side).sum(axis=(1, 3)).reshape(per_side * per_side)
+
+
+def _per_cluster(window: jax.Array, per_side: int) -> jax.Array:
+    s = window.shape[-1]
+    if s % per_side:
+        raise ValueError(f"window size {s} is not a multiple of {per_side} clusters per side")
+    return window.reshape(per_side, s // per_side, per_side, s // per_side)
+
+
 def cluster_index_map(size: int = WINDOW_SIZE, per_side: int = CLUSTERS_PER_SIDE) -> jax.Array:
     """int32[size, size]: the cluster (action) index of each window cell."""
     c = size // per_side

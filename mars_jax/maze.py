@@ -231,9 +231,7 @@ def generate(
     Pure and jit-compiled; ``jax.vmap(lambda k: generate(k, size))(keys)`` batches it, and so
     does ``generate_batch(keys, size)``.
     """
-    lattice(size, width, thickness)
-    check_loop_fraction(loop_fraction)
-    return _generate(key, jnp.asarray(loop_fraction, jnp.float32), size, width, thickness)
+    return _generate(key, _checked(size, width, thickness, loop_fraction), size, width, thickness)
 
 
 def generate_batch(
@@ -244,9 +242,14 @@ def generate_batch(
     loop_fraction: float | jax.Array = 0.0,
 ) -> jax.Array:
     """Mazes int8[B, size, size] for a batch of keys [B]; equals stacking ``generate`` calls."""
+    return _generate_batch(keys, _checked(size, width, thickness, loop_fraction), size, width, thickness)
+
+
+def _checked(size: int, width: int, thickness: int, loop_fraction) -> jax.Array:
+    """Validate the maze parameters (ValueError naming the bad one); loop_fraction as float32."""
     lattice(size, width, thickness)
     check_loop_fraction(loop_fraction)
-    return _generate_batch(keys, jnp.asarray(loop_fraction, jnp.float32), size, width, thickness)
+    return jnp.asarray(loop_fraction, jnp.float32)
 
 
 @functools.partial(jax.jit, static_argnames=("size", "width", "thickness"))

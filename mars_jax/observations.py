@@ -102,7 +102,7 @@ def cluster_features(
     win = maps.local_window(grid, pos, window)
     dist = window_distances(plan, window)
     front = maps.frontier(win) & (dist >= 0)
-    counts = lambda m: maps.clusters(m, per_side).reshape(a, -1).sum(-1).astype(jnp.float32)  # noqa: E731
+    counts = lambda m: maps.cluster_sum(m, per_side).astype(jnp.float32)  # noqa: E731
     bound = jnp.float32(path_bound)
     gd = plan.goal_dist.astype(jnp.float32)
     nearest = jnp.min(jnp.where(plan.frontier, gd, jnp.inf))

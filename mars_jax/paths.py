@@ -210,13 +210,20 @@ def local_distances(free: jax.Array, source: jax.Array, size: int, max_dist: int
 # --------------------------------------------------------------------------- nearest target
 
 
-def _nearest_core(free, target, source, max_dist: int):
-    b, h, w = free.shape
+def _search_start(free, target, source):
+    """(passable, goal, start, hit0, found0): the packed sets a search toward ``target`` begins
+    with (FREE cells, FREE targets, the source if FREE, the source if a target) and per item
+    whether the source is a target."""
+    h, w = free.shape[1:]
     passable = _packed(free)
     goal = _packed(target) & passable
     start = _points((h, w), source) & passable
     hit0 = start & goal
-    found0 = _nonempty(hit0)
+    return passable, goal, start, hit0, _nonempty(hit0)
+
+
+def _nearest_core(free, target, source, max_dist: int):
+    passable, goal, start, hit0, found0 = _search_start(free, target, source)
 
     def cond(s):
         d, _, _, _, found, _, alive = s
@@ -274,12 +281,8 @@ def _path_core(free, source, goal_mask, max_len: int, keep: int | None = None):
     """Shortest path from ``source`` to the nearest cell of ``goal_mask`` (row-major ties).
     The search goes up to ``max_len`` steps; the first ``keep`` steps of the path are returned."""
     keep = max_len if keep is None else keep
-    b, h, w = free.shape
-    passable = _packed(free)
-    goal = _packed(goal_mask) & passable
-    start = _points((h, w), source) & passable
-    hit0 = start & goal
-    found0 = _nonempty(hit0)
+    b = free.shape[0]
+    passable, goal, start, hit0, found0 = _search_start(free, goal_mask, source)
 
     def cond(s):
         d, *_, alive = s

@@ -47,8 +47,8 @@ def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
     key_front = jnp.where(reach & front, dist * (w * w) + cell_id, big)
     key_free = jnp.where(reach, dist * (w * w) + cell_id, big)
     per_side = cfg.clusters_per_side
-    best_front = maps.clusters(key_front, per_side).reshape(per_side**2, -1).min(axis=1)
-    best_free = maps.clusters(key_free, per_side).reshape(per_side**2, -1).min(axis=1)
+    best_front = maps.cluster_min(key_front, per_side)
+    best_free = maps.cluster_min(key_free, per_side)
     best = jnp.where(best_front < big, best_front, best_free)
     top_left = pos - w // 2
 

@@ -15,6 +15,14 @@ from mars_jax.evaluation import SYSTEMS  # noqa: E402
 STYLE = {"greedy-1": "o--", "rl-1": "s--", "greedy-k": "^-", "MARS-k": "D-"}
 
 
+def _write(fig, path: str | Path) -> Path:
+    """Lay out, write and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def _label(name: str, payload: dict) -> str:
     return name.replace("-k", f"-{payload['args']['agents']}")
 
@@ -37,10 +45,7 @@ def _save(fig, ax, path: str | Path, xlabel: str, ylabel: str, title: str) -> Pa
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _write(fig, path)
 
 
 def fig4a_reward(payload: dict, path: str | Path) -> Path:
@@ -84,10 +89,7 @@ def fig4b_time(payload: dict, path: str | Path) -> Path:
     axes[0].set_ylabel("relative to greedy-1")
     axes[0].legend()
     fig.suptitle("Fig. 4b: time normalised to greedy-1")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _write(fig, path)
 
 
 def fig4c_agents(payload: dict, path: str | Path) -> Path:

@@ -65,6 +65,19 @@ def test_local_window_at_corners_and_edges():
                 assert win[i, j] == (grid[r, c] if inside else W)
 
 
+def test_cluster_min_and_sum_are_per_cluster_reductions():
+    rng = np.random.default_rng(0)
+    win = rng.integers(-1000, 1000, (45, 45)).astype(np.int32)
+    for r, c in [(0, 0), (2, 3), (4, 4)]:
+        a = 5 * r + c
+        block = win[9 * r : 9 * r + 9, 9 * c : 9 * c + 9]
+        assert int(maps.cluster_min(jnp.asarray(win))[a]) == block.min()
+        assert int(maps.cluster_sum(jnp.asarray(win > 0))[a]) == (block > 0).sum()
+    np.testing.assert_array_equal(
+        np.asarray(maps.cluster_min(jnp.asarray(win), 3)), win.reshape(3, 15, 3, 15).min(axis=(1, 3)).ravel()
+    )
+
+
 def test_clusters_tile_the_window_exactly():
     win = np.arange(45 * 45).reshape(45, 45)
     cl = np.asarray(maps.clusters(jnp.asarray(win)))

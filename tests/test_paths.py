@@ -162,6 +162,16 @@ def test_local_distances_equal_bfs_inside_the_box(mazes):
         np.testing.assert_array_equal(o, reference.bfs_distances(box, (size // 2, size // 2), bound))
 
 
+def partly_known_mazes(seed, size, loops, count, rng, most):
+    """``count`` mazes and maps of them that know each cell with a chance in [0.3, ``most``):
+    (grids, known maps, their FREE cells)."""
+    grids = np.asarray(
+        maze.generate_batch(jax.random.split(jax.random.key(seed), count), size, loop_fraction=loops)
+    )
+    known = np.where(rng.random(grids.shape) < rng.uniform(0.3, most), grids, maps.UNKNOWN).astype(np.int8)
+    return grids, known, known == maps.FREE
+
+
 lattice_nearest = jax.jit(jax.vmap(paths.nearest_target_lattice, in_axes=(0, 0, 0, None)), static_argnums=3)
 
 
@@ -171,11 +181,7 @@ def test_lattice_nearest_target_equals_a_deque_bfs(seed, size, loops):
     """The maze-cell search gives exactly the plain BFS answer, sources on openings included."""
     rng = np.random.default_rng(seed)
     count = 8
-    grids = np.asarray(
-        maze.generate_batch(jax.random.split(jax.random.key(seed), count), size, loop_fraction=loops)
-    )
-    known = np.where(rng.random(grids.shape) < rng.uniform(0.3, 0.95), grids, maps.UNKNOWN).astype(np.int8)
-    free = known == maps.FREE
+    grids, known, free = partly_known_mazes(seed, size, loops, count, rng, 0.95)
     for i in range(count):  # every map needs a known FREE cell to stand on
         if not free[i].any():
             r, c = np.argwhere(grids[i] == maps.FREE)[0]
@@ -209,11 +215,7 @@ def test_lattice_local_distances_equal_the_grid_search(seed, size, loops):
     and on maps off the lattice (the last two items: random open cells), which fall back."""
     rng = np.random.default_rng(seed)
     count = 8
-    grids = np.asarray(
-        maze.generate_batch(jax.random.split(jax.random.key(seed), count), size, loop_fraction=loops)
-    )
-    known = np.where(rng.random(grids.shape) < rng.uniform(0.3, 1.0), grids, maps.UNKNOWN).astype(np.int8)
-    free = known == maps.FREE
+    _, _, free = partly_known_mazes(seed, size, loops, count, rng, 1.0)
     free[-2:] |= rng.random(free[-2:].shape) < 0.3
     src = np.stack(
         [np.argwhere(f)[rng.integers(len(np.argwhere(f)))] if f.any() else np.array([0, 0]) for f in free]
