@@ -244,89 +244,25 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dict) -> int:
-    import jax
-    import numpy as np
+    """Run every (size, system) of the plan, writing results after each; then the figures."""
     from tqdm import tqdm
-
-    from mars_jax import evaluation, host, plots, sharding
-    from mars_jax.types import EnvParams
 
     out: Path = checked["out"]
     if out.exists() and args.overwrite:
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    k = args.agents
-    readings = {"new_squares": args.new_squares, "step_cost": args.step_cost, "stop": args.stop}
-    mesh = sharding.make_mesh(checked["devices"]) if checked["devices"] > 1 else None
-    dev = jax.devices()[0]
-    payload = {
-        "args": {name: json_number(v) for name, v in vars(args).items()},
-        "model": {"path": args.checkpoint, "trained": meta},
-        "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)",
-        "machine": f"{host.cpu_name()}, {os.cpu_count()} cores",
-        "jax": jax.__version__,
-        "date": time.strftime("%Y-%m-%d %H:%M %Z"),
-        "readings": {**readings, "comm_range": json_number(args.comm_range)},
-        "results": {},
-        "k_sweep": {},
-        "complete": False,
-    }
-    tasks = plan(checked["sizes"], k, checked["sweep"], not args.no_baselines)
+    payload = run_header(args, meta)
+    if checked["devices"] > 1:
+        from mars_jax import sharding
+
+        checked = {**checked, "mesh": sharding.make_mesh(checked["devices"])}
+    tasks = plan(checked["sizes"], args.agents, checked["sweep"], not args.no_baselines)
     bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress)
     start = time.perf_counter()
     try:
         for size, name, agents in bar:
             bar.set_description(f"L={size} {name}")
-            params = EnvParams(
-                coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
-            )
-            key = jax.random.fold_in(jax.random.key(args.seed), size)
-            sweep_only = name.startswith("MARS-") and name != "MARS-k"
-            system = "MARS-k" if sweep_only else name
-            if system in evaluation.BASELINES:
-                env, policy = evaluation.baseline_systems(size, cfg)[system]
-            else:
-                env, policy = evaluation.paper_systems(size, agents, cfg, net_params, readings)[system]
-            metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, mesh)
-            summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
-            summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}
-            systems = payload["results"].setdefault(str(size), {})
-            base = systems["greedy-1"]["metrics"] if "greedy-1" in systems else summary  # greedy-1 runs first
-            summary["time_vs_greedy_1"] = {
-                "mean": seconds / args.episodes / base["time_per_maze_s"]["mean"],
-                "ci95": 0.0,
-            }
-            entry = {
-                "agents": agents,
-                "metrics": summary,
-                "terminated": float(np.mean(metrics["terminated"])),
-                "wall_s": seconds,
-            }
-            if not sweep_only:
-                systems[name] = entry
-            if system in ("rl-1", "MARS-k"):  # rl-1 is MARS with one agent
-                payload["k_sweep"].setdefault(str(size), {})[str(agents)] = entry
-            write_results(out, payload)
-            label = f"L={size} {name.replace('-k', f'-{k}')}"
-            line = f"{label}: reward {summary['reward']['mean']:.1f}, {seconds:.1f} s"
-            if args.no_progress:
-                print(line, flush=True)
-            if entry["terminated"] < 1.0:
-                tqdm.write(
-                    f"warning: {label}: {entry['terminated']:.0%} of mazes reached the coverage "
-                    f"in {params.max_rounds} rounds"
-                )
-            if args.render and not sweep_only:
-                render_system(
-                    out / "render",
-                    f"L{size}_{name.replace('-k', f'-{k}')}",
-                    env,
-                    policy,
-                    key,
-                    params,
-                    args,
-                    metrics["rounds"],
-                )
+            run_system(payload, args, checked, cfg, net_params, size, name, agents, out)
     except KeyboardInterrupt:
         bar.close()
         done = sum(len(v) for v in payload["results"].values())
@@ -337,6 +273,101 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         return EXIT_INTERRUPTED
     bar.close()
     payload["wall_s"] = time.perf_counter() - start
+    finish(payload, out, args.agents)
+    return 0
+
+
+def run_header(args: argparse.Namespace, meta: dict) -> dict:
+    """The results payload before any system ran: the run's arguments, model, machine, readings."""
+    import jax
+
+    from mars_jax import host
+
+    dev = jax.devices()[0]
+    return {
+        "args": {name: json_number(v) for name, v in vars(args).items()},
+        "model": {"path": args.checkpoint, "trained": meta},
+        "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)",
+        "machine": f"{host.cpu_name()}, {os.cpu_count()} cores",
+        "jax": jax.__version__,
+        "date": time.strftime("%Y-%m-%d %H:%M %Z"),
+        "readings": {**readings_of(args), "comm_range": json_number(args.comm_range)},
+        "results": {},
+        "k_sweep": {},
+        "complete": False,
+    }
+
+
+def readings_of(args: argparse.Namespace) -> dict[str, str]:
+    """The run's readings of the swarm rules that are ``EnvConfig`` fields."""
+    return {"new_squares": args.new_squares, "step_cost": args.step_cost, "stop": args.stop}
+
+
+def run_system(payload, args, checked, cfg, net_params, size: int, name: str, agents: int, out: Path) -> None:
+    """Play one system at one size on the run's mazes, add it to ``payload`` and write it."""
+    import jax
+    import numpy as np
+
+    from mars_jax import evaluation
+    from mars_jax.types import EnvParams
+
+    mesh = checked.get("mesh")  # None: one device
+    params = EnvParams(
+        coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
+    )
+    key = jax.random.fold_in(jax.random.key(args.seed), size)
+    sweep_only = name.startswith("MARS-") and name != "MARS-k"
+    system = "MARS-k" if sweep_only else name
+    if system in evaluation.BASELINES:
+        env, policy = evaluation.baseline_systems(size, cfg)[system]
+    else:
+        env, policy = evaluation.paper_systems(size, agents, cfg, net_params, readings_of(args))[system]
+    metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, mesh)
+    summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
+    summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}
+    systems = payload["results"].setdefault(str(size), {})
+    base = systems["greedy-1"]["metrics"] if "greedy-1" in systems else summary  # greedy-1 runs first
+    summary["time_vs_greedy_1"] = {
+        "mean": seconds / args.episodes / base["time_per_maze_s"]["mean"],
+        "ci95": 0.0,
+    }
+    entry = {
+        "agents": agents,
+        "metrics": summary,
+        "terminated": float(np.mean(metrics["terminated"])),
+        "wall_s": seconds,
+    }
+    if not sweep_only:
+        systems[name] = entry
+    if system in ("rl-1", "MARS-k"):  # rl-1 is MARS with one agent
+        payload["k_sweep"].setdefault(str(size), {})[str(agents)] = entry
+    write_results(out, payload)
+    label = f"L={size} {name.replace('-k', f'-{args.agents}')}"
+    report_system(label, summary, entry, seconds, params.max_rounds, args.no_progress)
+    if args.render and not sweep_only:
+        stem = f"L{size}_{name.replace('-k', f'-{args.agents}')}"
+        render_system(out / "render", stem, env, policy, key, params, args, metrics["rounds"])
+
+
+def report_system(
+    label: str, summary: dict, entry: dict, seconds: float, max_rounds: int, lines: bool
+) -> None:
+    """A line per system with --no-progress; a warning when mazes hit the round limit."""
+    from tqdm import tqdm
+
+    if lines:
+        print(f"{label}: reward {summary['reward']['mean']:.1f}, {seconds:.1f} s", flush=True)
+    if entry["terminated"] < 1.0:
+        tqdm.write(
+            f"warning: {label}: {entry['terminated']:.0%} of mazes reached the coverage "
+            f"in {max_rounds} rounds"
+        )
+
+
+def finish(payload: dict, out: Path, k: int) -> None:
+    """The complete results, claims.md, the figures and the terminal summary."""
+    from mars_jax import plots
+
     payload["complete"] = True
     write_results(out, payload)
     claims = claims_table(payload, k)
@@ -349,7 +380,6 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
     print()
     print(claims)
     print(f"\nwrote {out} in {payload['wall_s']:.0f} s")
-    return 0
 
 
 if __name__ == "__main__":
