@@ -22,18 +22,11 @@ GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / gree
 
 def _index(tree, i):
     """Agent ``i`` of a pytree stacked over agents (leading axis k)."""
-    if isinstance(i, int) and jax.tree_util.tree_leaves(tree)[0].shape[0] == 1:
-        return jax.tree_util.tree_map(lambda x: x.reshape(x.shape[1:]), tree)  # see ``_set``
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
 def _set(tree, i, value):
-    """``tree`` with agent ``i`` replaced by ``value``. With one agent the arrays are rebuilt
-    (``value[None]``) rather than updated at index 0: the update made XLA keep the agents'
-    arrays in a layout with the agent axis major, and a layout-changing copy of every map per
-    round followed."""
-    if isinstance(i, int) and jax.tree_util.tree_leaves(tree)[0].shape[0] == 1:
-        return jax.tree_util.tree_map(lambda v: v[None], value)
+    """``tree`` with agent ``i`` replaced by ``value``."""
     return jax.tree_util.tree_map(lambda x, v: x.at[i].set(v), tree, value)
 
 

@@ -5,11 +5,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
+# The tests compile far more than they run: XLA's CPU backend at optimisation level 0 compiles
+# faster and every test passes unchanged (the whole suite on 2 cores, cold compilation cache:
+# 671 s, against 808 s at the default level with a partly warm cache; 2026-12-15). Set before
+# JAX loads; the subprocesses the tests start inherit it (benchmarks run by hand do not).
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
 
-from mars_jax import maze
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from mars_jax import maze  # noqa: E402
 
 # XLA's persistent compilation cache, shared by the xdist workers and the subprocesses the tests
 # start (train.py runs, the SIGKILL test, the two-device run): the same tiny configs compile once

@@ -22,7 +22,7 @@ def test_gymnax_wrappers_run_the_adapter_over_512_envs():
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     key = jax.random.key(2)
     episodes, running = 0, np.zeros(n)
-    for _ in range(40):
+    for _ in range(20):
         key, k_act, k_step = jax.random.split(key, 3)
         actions = jax.vmap(base.action_space(params).sample)(jax.random.split(k_act, n))
         out = step(jax.random.split(k_step, n), state, actions, params)

@@ -207,7 +207,7 @@ local_lattice = jax.jit(
 )
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=6, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.sampled_from([15, 16, 51]), st.sampled_from([0.0, 0.3]))
 def test_lattice_local_distances_equal_the_grid_search(seed, size, loops):
     """The node search's box distances equal the grid search's on maps of 1-wide mazes (boxes

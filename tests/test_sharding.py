@@ -13,7 +13,10 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-TWO = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+TWO = {
+    **os.environ,
+    "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2",
+}
 
 
 @pytest.fixture(scope="module")
