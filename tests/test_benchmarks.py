@@ -55,6 +55,8 @@ def test_train_throughput_benchmark_writes_json(tmp_path, capsys):
     assert payload["matmul_gflops"] > 0
     assert train_throughput.main(["--num-envs", "0", "--out", str(tmp_path / "x.json")]) == 2
     assert "--num-envs" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
+    bad = train_throughput.main(["--baseline", "no-such-revision", "--out", str(tmp_path / "y.json")])
+    assert bad == 2 and "--baseline" in capsys.readouterr().err and not (tmp_path / "y.json").exists()
 
 
 def test_sharding_benchmark_writes_json(tmp_path, capsys):
