@@ -94,10 +94,11 @@ def check_revision(rev: str) -> bool:
     return subprocess.run(probe, capture_output=True).returncode == 0
 
 
-def run_with_library_of(rev: str, script: str, argv: list[str]) -> dict:
-    """Run this tree's benchmark ``script`` (a path from the repository root) with git revision
-    ``rev``'s ``mars_jax`` (exported by ``git archive``; this tree's ``benchmarks/`` copied over
-    it), in a subprocess; ``argv`` must not name ``--out``. Returns the JSON payload it wrote."""
+def run_with_library_of(rev: str, script: str, argv: list[str], this_script: bool = True) -> dict:
+    """Run benchmark ``script`` (a path from the repository root) with git revision ``rev``'s
+    ``mars_jax`` (exported by ``git archive``), in a subprocess: this tree's ``benchmarks/``
+    copied over REV's when ``this_script``, else REV's own script. ``argv`` must not name
+    ``--out``. Returns the JSON payload it wrote."""
     import shutil
     import subprocess
     import sys
@@ -106,8 +107,9 @@ def run_with_library_of(rev: str, script: str, argv: list[str]) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
         subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-        shutil.rmtree(Path(tmp) / "benchmarks", ignore_errors=True)
-        shutil.copytree(ROOT / "benchmarks", Path(tmp) / "benchmarks")
+        if this_script:
+            shutil.rmtree(Path(tmp) / "benchmarks", ignore_errors=True)
+            shutil.copytree(ROOT / "benchmarks", Path(tmp) / "benchmarks")
         out = Path(tmp) / "baseline.json"
         cmd = [sys.executable, script, *argv, "--out", str(out)]
         print(f"baseline {rev}: {' '.join(cmd[1:-2])}", flush=True)

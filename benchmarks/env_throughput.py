@@ -16,12 +16,8 @@ same run, and reports the JAX rate of this tree over REV's beside the reference 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -31,7 +27,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
+from benchmarks.common import (  # noqa: E402
+    check_revision,
+    machine,
+    markdown_table,
+    run_with_library_of,
+    write_json,
+)
 from mars_jax import maze, rollout  # noqa: E402
 from mars_jax.cli import int_list  # noqa: E402
 from mars_jax.env import GREEDY, SwarmEnv  # noqa: E402
@@ -74,30 +76,13 @@ def reference_rate(states, k: int, rounds: int, count: int) -> float:
     return total_decisions / total_time
 
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
 def baseline_rates(rev: str, args: argparse.Namespace) -> dict[tuple[int, int, int], float]:
     """JAX decisions/s of revision ``rev`` of this benchmark (and of the library) on ``args``'s
     settings, keyed by (size, agents, envs); run in a subprocess from a ``git archive`` export."""
-    with tempfile.TemporaryDirectory() as tmp:
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
-        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-        out = Path(tmp) / "baseline.json"
-        cmd = [
-            sys.executable,
-            "benchmarks/env_throughput.py",
-            "--sizes",
-            args.sizes,
-            "--num-envs",
-            args.num_envs,
-        ]
-        cmd += ["--agents", args.agents, "--rounds", str(args.rounds), "--repeats", str(args.repeats)]
-        cmd += ["--reference-mazes", "1", "--seed", str(args.seed), "--out", str(out)]
-        print(f"baseline {rev}: {' '.join(cmd[1:])}", flush=True)
-        env = {**os.environ, "PYTHONPATH": tmp}
-        subprocess.run(cmd, cwd=tmp, env=env, check=True, stdout=subprocess.DEVNULL)
-        rows = json.loads(out.read_text())["rows"]
+    argv = ["--sizes", args.sizes, "--num-envs", args.num_envs, "--agents", args.agents]
+    argv += ["--rounds", str(args.rounds), "--repeats", str(args.repeats), "--reference-mazes", "1"]
+    argv += ["--seed", str(args.seed)]
+    rows = run_with_library_of(rev, "benchmarks/env_throughput.py", argv, this_script=False)["rows"]
     return {(r["size"], r["agents"], r["num_envs"]): r["jax_dps"] for r in rows}
 
 
@@ -168,15 +153,9 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(f"env_throughput.py: error: {err}", file=sys.stderr)
         return 2
-    if args.baseline:
-        try:
-            subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", f"{args.baseline}^{{commit}}"],
-                           capture_output=True, check=True)  # fmt: skip
-        except subprocess.CalledProcessError:
-            print(
-                f"env_throughput.py: error: --baseline {args.baseline} is not a git revision", file=sys.stderr
-            )
-            return 2
+    if args.baseline and not check_revision(args.baseline):
+        print(f"env_throughput.py: error: --baseline {args.baseline} is not a git revision", file=sys.stderr)
+        return 2
     info = machine()
     base = baseline_rates(args.baseline, args) if args.baseline else {}
     print(f"env throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
