@@ -26,8 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
 from mars_jax import config as config_lib  # noqa: E402
-from mars_jax import dqn, policies, rollout  # noqa: E402
-from mars_jax.env import SwarmEnv  # noqa: E402
+from mars_jax import dqn, evaluation, policies, rollout  # noqa: E402
 
 MB = 2**20
 
@@ -73,8 +72,8 @@ def train_case(num_envs: int, size: int) -> dict:
 def eval_case(num_envs: int, size: int) -> dict:
     cfg = config_lib.build(config_lib.load_yaml("configs/default.yaml"))
     net = cfg.network()
-    params = jax.eval_shape(lambda: net.init(jax.random.key(0), jax.numpy.zeros((1, 45, 45, 4))))
-    env = SwarmEnv(size=size, num_agents=5)
+    params = jax.eval_shape(lambda: cfg.init_params(jax.random.key(0)))
+    env = evaluation.swarm_env(cfg, size, 5)  # observing what the model reads
     ep = env.default_params
     states = jax.eval_shape(lambda k: rollout.new_mazes(env, k, num_envs, ep), jax.random.key(0))
 

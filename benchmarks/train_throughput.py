@@ -64,12 +64,13 @@ def matmul_peak(n: int = 2048, repeats: int = 5) -> float:
 
 def network_rows(cfg: dqn.DQNConfig, num_envs: int, peak: float, repeats: int) -> list[dict]:
     rows = []
-    obs_codes = jax.random.randint(jax.random.key(1), (max(num_envs, cfg.batch_size), 45, 45), 0, 3)
+    codes = jax.random.randint(jax.random.key(1), (max(num_envs, cfg.batch_size), 45, 45), 0, 3)
+    codes = codes.astype(jnp.int8)  # the "map" observation
     for impl in networks.IMPLEMENTATIONS:
         for dtype in (jnp.float32, jnp.bfloat16):
             net = dataclasses.replace(dataclasses.replace(cfg, conv=impl).network(), dtype=dtype)
-            params = net.init(jax.random.key(0), jnp.zeros((1, 45, 45, 4)))
-            obs = networks.encode(obs_codes[:num_envs].astype(jnp.int8))
+            params = net.init(jax.random.key(0), codes[:1])
+            obs = codes[:num_envs]
             fwd = lambda p, o, net=net: net.apply(p, o)
             batch = obs[: cfg.batch_size] if num_envs >= cfg.batch_size else obs
             grad = lambda p, o, net=net: jax.grad(lambda p: net.apply(p, o).mean())(p)
@@ -114,11 +115,8 @@ def network_comparison(cfg: dqn.DQNConfig, num_envs: int, repeats: int) -> list[
     for label, overrides in NETWORKS:
         c = dataclasses.replace(cfg, **overrides)
         net = c.network()
-        shape = dqn.make_env(c).observation_shape
-        obs = jax.random.uniform(jax.random.key(1), (max(num_envs, c.batch_size), *shape))
-        if c.observation == "map":
-            codes = jax.random.randint(jax.random.key(1), obs.shape[:3], 0, 3).astype(jnp.int8)
-            obs = networks.encode(codes)
+        space = dqn.make_env(c).observation_space()
+        obs = jax.vmap(space.sample)(jax.random.split(jax.random.key(1), max(num_envs, c.batch_size)))
         params = net.init(jax.random.key(0), obs[:1])
         fwd = jax.jit(lambda p, o, net=net: net.apply(p, o))
         grad = jax.jit(lambda p, o, net=net: jax.grad(lambda p: net.apply(p, o).mean())(p))

@@ -20,7 +20,6 @@ import orbax.checkpoint as ocp
 from mars_jax import config as config_lib
 from mars_jax.cli import UsageError
 from mars_jax.dqn import DQNConfig, RunnerState
-from mars_jax.env import ExplorationEnv
 
 MODEL_FILE = "model.json"
 
@@ -107,9 +106,7 @@ def load_model(path: str | Path) -> tuple[DQNConfig, Any, dict[str, Any]]:
         cfg = config_lib.build(config_lib.check_keys(meta["config"], str(meta_file)))
     except (json.JSONDecodeError, KeyError, TypeError, config_lib.ConfigError) as e:
         raise CheckpointError(f"{meta_file} is corrupt: {str(e).splitlines()[0]}") from None
-    net = cfg.network()
-    shape = ExplorationEnv(cfg.env_config()).observation_shape
-    template = jax.eval_shape(lambda: net.init(jax.random.key(0), jnp.zeros((1, *shape), jnp.float32)))
+    template = jax.eval_shape(lambda: cfg.init_params(jax.random.key(0)))
     try:
         params = ocp.StandardCheckpointer().restore(path / "params", template)
     except Exception as e:

@@ -168,22 +168,29 @@ class DQNConfig:
         """The Q-network (``q_network``): ``"cnn"`` the paper's (``features``, ``strides``,
         ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one (``cluster_width``,
         ``cluster_layers``, ``dueling``, ``layer_norm``)."""
-        a = self.env_config().num_actions
+        env = self.env_config()
+        reads = dict(num_actions=env.num_actions, observation=self.observation, path_bound=env.path_bound)
         if self.q_network == "cluster":
             return networks.ClusterQNetwork(
-                num_actions=a,
                 width=self.cluster_width,
                 layers=self.cluster_layers,
                 dueling=self.dueling,
                 layer_norm=self.layer_norm,
+                **reads,
             )
         return networks.QNetwork(
-            num_actions=a,
             features=self.features,
             strides=self.strides,
             hidden=self.hidden,
             implementation=self.conv,
+            **reads,
         )
+
+    def init_params(self, key: jax.Array) -> Any:
+        """The network's parameters at initialisation from ``key`` (built on one observation of
+        the environment it trains in, ``ExplorationEnv.observation_space``)."""
+        space = make_env(self).observation_space()
+        return self.network().init(key, jnp.zeros((1, *space.shape), space.dtype))
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -371,17 +378,17 @@ def make_env(config: DQNConfig) -> ExplorationEnv:
 
 
 def _compact(config: DQNConfig, obs: jax.Array) -> Any:
-    return observations.compact(config.observation, obs, make_env(config).cfg.path_bound)
+    return observations.compact(config.observation, obs)
 
 
 def _expand(config: DQNConfig, stored: Any) -> jax.Array:
-    return observations.expand(config.observation, stored, make_env(config).cfg.path_bound)
+    return observations.expand(config.observation, stored)
 
 
 def _one_step_example(config: DQNConfig) -> replay.Transition:
     """One slot of the replay buffer (shapes and dtypes)."""
-    env = make_env(config)
-    obs = _compact(config, jnp.zeros(env.observation_shape, jnp.float32))
+    space = make_env(config).observation_space()
+    obs = _compact(config, jnp.zeros(space.shape, space.dtype))
     u, i, f = jnp.uint32(0), jnp.int32(0), jnp.float32(0)
     return replay.Transition(
         obs=obs, action=i, reward=f, discount=f, next_obs=obs, next_mask=u, mask=u, expert=i, next_expert=i
@@ -391,7 +398,6 @@ def _one_step_example(config: DQNConfig) -> replay.Transition:
 def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
     """``init(key)``: fresh networks, optimiser, an empty buffer and ``num_envs`` reset mazes."""
     env = make_env(config)
-    net = config.network()
     tx = optimizer(config)
     # The last n_step - 1 one-step transitions of each env (one unused slot for one-step
     # returns: orbax does not save empty arrays).
@@ -402,7 +408,7 @@ def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
         env_params = env.params_with_maze_bank(
             k_bank, config.maze_bank, config.env_params(env.default_params)
         )
-        params = net.init(k_net, jnp.zeros((1, *env.observation_shape), jnp.float32))
+        params = config.init_params(k_net)
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), env_params)
         # Staggered round counters: the first mazes are truncated at different times, so the
         # envs do not all restart together (a batch of identical maze ages skews the buffer).

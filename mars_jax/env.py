@@ -124,7 +124,8 @@ class _Base:
         )
 
     def observe(self, state: EnvState) -> jax.Array:
-        """float32[k, *observation_shape]: each agent's observation of kind ``cfg.observation``."""
+        """[k, *observation_shape]: each agent's observation of kind ``cfg.observation``
+        (``observations``: int8 cell codes, uint8 codes and path lengths, or float32 features)."""
         plans = self.local_plans(state) if self.cfg.observation != "map" else None
         return jax.vmap(self.view)(state.agents.map, state.agents.pos, plans)
 
@@ -167,9 +168,11 @@ class _Base:
         return observations.shape(self.cfg.observation, self.cfg.window, self.cfg.clusters_per_side)
 
     def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
-        """Every kind's values lie in [-1, 1] (``"map"`` and ``"distance"`` in [0, 1])."""
-        low = -1.0 if self.cfg.observation == "features" else 0.0
-        return spaces.Box(low, 1.0, self.observation_shape, jnp.float32)
+        """``"map"``: int8 cell codes in [0, 2]; ``"distance"``: uint8 in [0, 255] (codes, path
+        lengths); ``"features"``: float32 in [-1, 1]."""
+        kind = self.cfg.observation
+        low, high = {"map": (0, maps.WALL), "distance": (0, 255), "features": (-1.0, 1.0)}[kind]
+        return spaces.Box(low, high, self.observation_shape, observations.dtype(kind))
 
 
 class _Choice(NamedTuple):
@@ -382,7 +385,7 @@ class ExplorationEnv(_Base):
     the move, made again only where the global planner moved the agent on or a new maze began
     (``planners.replan``), and used by the step, the observation and the masks; a state edited
     by hand needs ``with_plan``. With ``train=False`` the step follows Algorithm 1 instead (fallbacks,
-    as ``SwarmEnv``; no plan is carried). Observations are float32[*observation_shape];
+    as ``SwarmEnv``; no plan is carried). Observations are ``observation_space()``'s;
     rewards and flags are scalars. ``info["final_observation"]`` / ``info["final_mask"]`` are
     s' of the transition and its ``frontier_mask`` (``info["final_greedy_action"]``: the greedy
     local planner's cluster there, -1 at a dead end): after the move, before the relocation and

@@ -8,7 +8,6 @@ import time
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
@@ -52,8 +51,7 @@ def reward_readings(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 def untrained_params(config: Any) -> Any:
     """The model's architecture at its initialisation (``UNTRAINED_SEED``)."""
-    shape = ExplorationEnv(config.env_config()).observation_shape
-    return config.network().init(jax.random.key(UNTRAINED_SEED), jnp.zeros((1, *shape), jnp.float32))
+    return config.init_params(jax.random.key(UNTRAINED_SEED))
 
 
 def paper_systems(

@@ -17,6 +17,9 @@ step. ``is_terminal(state)`` says whether ``state`` ends a local episode, as ``s
 ``done`` does for the state it reached (before the reset): coverage reached, ``max_rounds``
 decisions, or (without ``charge_relocation``) a dead end. The params carry gymnax's
 ``max_steps_in_episode`` (``EnvParams.max_rounds`` under gymnax's name).
+
+Observations are float32, as gymnax's networks expect: ``observations.network_input`` of the
+environment's (a map's int8 cell codes become float32[45, 45, 4]; features stay as they are).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ try:
 except ImportError as err:  # pragma: no cover - depends on the optional extra
     raise ImportError("mars_jax.gymnax_adapter needs gymnax: pip install 'mars-jax[gymnax]'") from err
 
+from mars_jax import observations
 from mars_jax.env import ExplorationEnv
 from mars_jax.types import EnvParams, EnvState
 
@@ -55,22 +59,29 @@ class GymnaxExploration(_gymnax_env.Environment):
         ends): ``(obs, state, reward, done, info)`` under gymnax 0.0.x, ``(obs, state, reward,
         terminated, truncated, info)`` under 1.x."""
         obs, state, reward, done, info = self.env.step(key, state, action, params)
+        obs = self._floats(obs)
+        info = {**info, "final_observation": self._floats(info["final_observation"])}
         if SIX_VALUE_STEP:
             return obs, state, reward, info["terminated"], info["truncated"], info
         return obs, state, reward, done, info
 
     def reset(self, key: jax.Array, params: EnvParams | None = None):
-        return self.env.reset(key, params)
+        obs, state = self.env.reset(key, params)
+        return self._floats(obs), state
 
     def step_env(self, key, state, action, params):
         """The same as ``step`` (the environment resets itself; see the module docstring)."""
         return self.step(key, state, action, params)
 
     def reset_env(self, key, params):
-        return self.env.reset(key, params)
+        return self.reset(key, params)
 
     def get_obs(self, state: EnvState, params=None, key=None) -> jax.Array:
-        return self.env.observe(state)[0]
+        return self._floats(self.env.observe(state)[0])
+
+    def _floats(self, obs: jax.Array) -> jax.Array:
+        cfg = self.env.cfg
+        return observations.network_input(cfg.observation, obs, cfg.path_bound)
 
     def is_terminal(self, state: EnvState, params: EnvParams | None = None) -> jax.Array:
         """bool: ``state`` ends a local episode (what ``step``'s ``done`` says of the state it
@@ -99,6 +110,9 @@ class GymnaxExploration(_gymnax_env.Environment):
         return _gymnax_spaces.Discrete(self.env.cfg.num_actions)
 
     def observation_space(self, params: EnvParams | None = None):
-        """Follows ``EnvConfig.observation`` (``ExplorationEnv.observation_space``)."""
-        space = self.env.observation_space(params)
-        return _gymnax_spaces.Box(space.low, space.high, space.shape, jnp.float32)
+        """float32 for every kind (``EnvConfig.observation``): ``"map"`` and ``"distance"``
+        [45, 45, 4] in [0, 1], ``"features"`` [25, F] in [-1, 1]."""
+        cfg = self.env.cfg
+        kind = cfg.observation
+        shape = observations.input_shape(kind, cfg.window, cfg.clusters_per_side)
+        return _gymnax_spaces.Box(-1.0 if kind == "features" else 0.0, 1.0, shape, jnp.float32)

@@ -1,13 +1,17 @@
 """The Q-networks: the paper's CNN and a cheaper cluster-aligned network.
 
+Both take the environment's observations as they are (``observation``: the kind, and the
+``path_bound`` that scales the ``"distance"`` kind) and encode them first
+(``observations.network_input``: a map's int8 cell codes become float32[B, 45, 45, 4]).
+
 - ``QNetwork`` (the paper's): two 3x3 convolutions, stride 1 then 2, ReLU, a dense head;
-  float32[B, 45, 45, C] -> float32[B, 25]. Widths, strides and the convolution's implementation
-  are fields; the parameters are the same pytree for either implementation.
-- ``ClusterQNetwork``: one cell of its 5x5 grid per cluster action. A map observation
-  [B, 45, 45, C] is cut into its 9x9 clusters (a 9x9, stride-9 layer), a feature observation
-  [B, 25, F] is already one row per cluster; then 3x3 layers on the 5x5 grid (LayerNorm,
-  residual) and a head shared by all clusters, so cluster a's Q-value is computed where
-  cluster a is. Optionally dueling: Q = V + A - mean(A).
+  [B, 45, 45, C] -> float32[B, 25]. Widths, strides and the convolution's implementation are
+  fields; the parameters are the same pytree for either implementation.
+- ``ClusterQNetwork``: one cell of its 5x5 grid per cluster action. A map [B, 45, 45, C] is cut
+  into its 9x9 clusters (a 9x9, stride-9 layer), a feature observation [B, 25, F] is already
+  one row per cluster; then 3x3 layers on the 5x5 grid (LayerNorm, residual) and a head shared
+  by all clusters, so cluster a's Q-value is computed where cluster a is. Optionally dueling:
+  Q = V + A - mean(A).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from mars_jax import maps
+from mars_jax import observations
 
 IMPLEMENTATIONS = ("im2col", "xla")
 
@@ -76,10 +80,13 @@ class QNetwork(nn.Module):
     hidden: int = 0
     implementation: str = "im2col"
     dtype: Any = jnp.float32  # computation dtype; Q-values are returned as float32
+    observation: str = "map"  # the kind it reads (``"map"`` or ``"distance"``)
+    path_bound: int = 96  # the ``"distance"`` kind's scale (``EnvConfig.path_bound``)
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        x = obs.astype(self.dtype)
+        """Observations [B, *observations.shape(observation)] -> Q-values float32[B, num_actions]."""
+        x = observations.network_input(self.observation, obs, self.path_bound).astype(self.dtype)
         for f, s in zip(self.features, self.strides, strict=True):
             x = nn.relu(Conv(f, 3, s, self.implementation, self.dtype)(x))
         x = x.reshape(x.shape[0], -1)
@@ -88,18 +95,9 @@ class QNetwork(nn.Module):
         return nn.Dense(self.num_actions, dtype=self.dtype)(x).astype(jnp.float32)
 
 
-def encode(codes: jax.Array) -> jax.Array:
-    """int8[..., S, S] local windows -> float32[..., S, S, 4] observations (``maps.encode_observation``)."""
-    return maps.encode_observation(codes)
-
-
-def decode(obs: jax.Array) -> jax.Array:
-    """float32[..., S, S, 4] observations -> int8[..., S, S] cell codes (the compact replay form)."""
-    return jnp.argmax(obs[..., :3], axis=-1).astype(jnp.int8)
-
-
 class ClusterQNetwork(nn.Module):
-    """Per-cluster Q-values from a [B, S, S, C] map or a [B, A, F] feature observation.
+    """Per-cluster Q-values from observations of kind ``observation`` ([B, S, S] map codes,
+    [B, S, S, 2] distance bytes, [B, A, F] features).
 
     Input layer -> ReLU -> ``layers`` x (3x3 conv on the per_side x per_side grid, LayerNorm,
     ReLU, residual) -> per-cluster Dense(1) (the advantage, with ``dueling``; the value comes
@@ -111,10 +109,13 @@ class ClusterQNetwork(nn.Module):
     layers: int = 2
     dueling: bool = True
     layer_norm: bool = True
+    observation: str = "features"  # the kind it reads
+    path_bound: int = 96  # the ``"distance"`` kind's scale (``EnvConfig.path_bound``)
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         per_side = int(round(self.num_actions**0.5))
+        obs = observations.network_input(self.observation, obs, self.path_bound)
         b = obs.shape[0]
         if obs.ndim == 4:  # a map: [B, S, S, C] -> its clusters [B, per_side, per_side, c*c*C]
             s, ch = obs.shape[1], obs.shape[3]

@@ -1,13 +1,19 @@
-"""What an agent sees: the observation kinds of ``EnvConfig.observation`` and their replay forms.
+"""What an agent sees: the observation kinds of ``EnvConfig.observation``, the networks' float
+input made from them, and their replay forms.
 
-- ``"map"`` (the paper's): float32[45, 45, 4], the local window one-hot (UNKNOWN, FREE, WALL)
-  plus the agent's own cell (constant: the window is centred on the agent).
-- ``"distance"``: float32[45, 45, 4], the same one-hot channels and, in place of the constant
-  agent channel, the BFS path length from the agent over FREE cells of its map (the local
-  plan's distance field): ``1 - d / (path_bound + 1)`` where reachable, 0 where not (the
-  agent's own cell reads 1).
+The environment hands out what it knows, in its own small types; a network turns that into
+floats itself (``network_input``, called inside ``networks.QNetwork`` and ``ClusterQNetwork``):
+
+- ``"map"`` (the paper's): int8[45, 45], the cell codes of the local window (UNKNOWN 0, FREE 1,
+  WALL 2; outside the grid is WALL). Network input float32[45, 45, 4]: the codes one-hot plus
+  the agent's own cell (constant: the window is centred on the agent).
+- ``"distance"``: uint8[45, 45, 2], the cell codes (channel 0) and the BFS path length from the
+  agent over FREE cells of its map (the local plan's distance field; ``UNREACHABLE_BYTE`` 255
+  where unreachable; exact while ``path_bound < 255``). Network input float32[45, 45, 4]: the
+  one-hot codes and ``1 - d / (path_bound + 1)`` where reachable, 0 where not (the agent's own
+  cell reads 1).
 - ``"features"``: float32[25, NUM_FEATURES], one row per cluster action: what the planner knows
-  about it (``cluster_features``).
+  about it (``cluster_features``); the network input is the observation itself.
 
 Every kind is computed from the agent's map, its position and its ``planners.LocalPlan``, so an
 environment that already planned the next decision pays nothing more for it. ``compact`` /
@@ -56,6 +62,23 @@ def shape(kind: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.CLUSTE
     check_kind(kind)
     if kind == "features":
         return (per_side * per_side, NUM_FEATURES)
+    if kind == "distance":
+        return (window, window, 2)
+    return (window, window)
+
+
+def dtype(kind: str) -> jnp.dtype:
+    """The observation's dtype: int8 cell codes (``"map"``), uint8 codes and path lengths
+    (``"distance"``), float32 (``"features"``)."""
+    check_kind(kind)
+    return jnp.dtype({"map": maps.CELL_DTYPE, "distance": jnp.uint8, "features": jnp.float32}[kind])
+
+
+def input_shape(kind: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.CLUSTERS_PER_SIDE):
+    """The shape of ``network_input`` for one agent."""
+    if kind == "features":
+        return shape(kind, window, per_side)
+    check_kind(kind)
     return (window, window, maps.NUM_CHANNELS)
 
 
@@ -66,10 +89,14 @@ def window_distances(plan: LocalPlan, window: int) -> jax.Array:
     return plan.field[off : off + window, off : off + window]
 
 
-def distance_channel(plan: LocalPlan, window: int, path_bound: int) -> jax.Array:
-    """float32[window, window]: ``1 - d / (path_bound + 1)`` where reachable, else 0."""
+UNREACHABLE_BYTE = 255  # the ``"distance"`` observation's path length where unreachable
+
+
+def distance_bytes(plan: LocalPlan, window: int) -> jax.Array:
+    """uint8[window, window]: the plan's path lengths over the window, ``UNREACHABLE_BYTE``
+    where unreachable (``EnvConfig`` keeps ``path_bound`` below 255)."""
     d = window_distances(plan, window)
-    return jnp.where(d >= 0, 1.0 - d.astype(jnp.float32) / (path_bound + 1), 0.0)
+    return jnp.where(d >= 0, d, UNREACHABLE_BYTE).astype(jnp.uint8)
 
 
 def _square_counts(mask: jax.Array, centres: jax.Array, radius: int) -> jax.Array:
@@ -145,45 +172,55 @@ def observe(
 ) -> jax.Array:
     """One agent's observation of kind ``kind`` (``plan`` may be None for ``"map"``)."""
     if kind == "map":
-        return maps.encode_observation(maps.local_window(grid, pos, window))
+        return maps.local_window(grid, pos, window)
     if kind == "distance":
-        win = maps.local_window(grid, pos, window)
-        onehot = jax.nn.one_hot(win.astype(jnp.int32), 3, dtype=jnp.float32)
-        return jnp.concatenate([onehot, distance_channel(plan, window, path_bound)[..., None]], -1)
+        codes = maps.local_window(grid, pos, window).astype(jnp.uint8)
+        return jnp.stack([codes, distance_bytes(plan, window)], axis=-1)
     if kind == "features":
         return cluster_features(grid, pos, plan, window, per_side, path_bound, radius)
     raise ValueError(f"observation must be one of {KINDS}, got {kind!r}")
 
 
+def network_input(kind: str, obs: jax.Array, path_bound: int) -> jax.Array:
+    """float32[..., *input_shape(kind)]: what a network reads from observations ``obs``
+    [..., *shape(kind)] (the module docstring says what each kind becomes). Raises ValueError
+    for an observation of another kind (its dtype)."""
+    check_kind(kind)
+    if obs.dtype != dtype(kind):
+        raise ValueError(
+            f"a {kind!r} observation is {dtype(kind).name}, got {obs.dtype.name} "
+            "(a network encodes the environment's observations itself)"
+        )
+    if kind == "features":
+        return obs
+    if kind == "map":
+        return maps.encode_observation(obs)
+    onehot = jax.nn.one_hot(obs[..., 0].astype(jnp.int32), 3, dtype=jnp.float32)
+    d = obs[..., 1]
+    dist = jnp.where(d == UNREACHABLE_BYTE, 0.0, 1.0 - d.astype(jnp.float32) / (path_bound + 1))
+    return jnp.concatenate([onehot, dist[..., None]], -1)
+
+
 # --------------------------------------------------------------------------- replay forms
 
 
-UNREACHABLE_BYTE = 255
-
-
-def compact(kind: str, obs: jax.Array, path_bound: int) -> dict[str, jax.Array]:
+def compact(kind: str, obs: jax.Array) -> dict[str, jax.Array]:
     """The replay form of observations ``obs`` [..., *shape(kind)]: ``"map"`` 2-bit cell codes
-    (507 bytes for 45x45, ``replay.pack``), ``"distance"`` those codes and the path length in
-    one byte a cell (255 where unreachable; exact while path_bound < 255), ``"features"``
-    float16 (a relative error below 1e-3)."""
+    (507 bytes for 45x45, ``replay.pack``), ``"distance"`` those codes and the path-length
+    bytes as they are, ``"features"`` float16 (a relative error below 1e-3)."""
     if kind == "features":
         return {"features": obs.astype(jnp.float16)}
-    codes = jnp.argmax(obs[..., :3], axis=-1).astype(jnp.int8)
-    out = {"codes": replay.pack(codes)}
-    if kind == "distance":
-        d = jnp.round((1.0 - obs[..., 3]) * (path_bound + 1))
-        out["dist"] = jnp.where(obs[..., 3] > 0, d, UNREACHABLE_BYTE).astype(jnp.uint8)
-    return out
+    if kind == "map":
+        return {"codes": replay.pack(obs)}
+    return {"codes": replay.pack(obs[..., 0]), "dist": obs[..., 1]}
 
 
-def expand(kind: str, stored: dict[str, jax.Array], path_bound: int) -> jax.Array:
-    """The inverse of ``compact`` (float32 observations)."""
+def expand(kind: str, stored: dict[str, jax.Array]) -> jax.Array:
+    """The inverse of ``compact``: the observations again (exact for ``"map"`` and
+    ``"distance"``; ``"features"`` back to float32)."""
     if kind == "features":
         return stored["features"].astype(jnp.float32)
     codes = replay.unpack(stored["codes"])
     if kind == "map":
-        return maps.encode_observation(codes)
-    onehot = jax.nn.one_hot(codes.astype(jnp.int32), 3, dtype=jnp.float32)
-    d = stored["dist"]
-    dist = jnp.where(d == UNREACHABLE_BYTE, 0.0, 1.0 - d.astype(jnp.float32) / (path_bound + 1))
-    return jnp.concatenate([onehot, dist[..., None]], -1)
+        return codes
+    return jnp.stack([codes.astype(jnp.uint8), stored["dist"]], axis=-1)

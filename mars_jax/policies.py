@@ -1,4 +1,4 @@
-"""Policies for ``rollout.rollout`` (``policy(obs [k, 45, 45, C], state) -> int32[k]``) and the
+"""Policies for ``rollout.rollout`` (``policy(obs [k, *observation_shape], state) -> int32[k]``) and the
 train-mode checks of a trained network.
 
 - ``greedy_policy``: the greedy local planner, every agent (``rollout``'s default).

@@ -41,7 +41,7 @@ def rollout(
     """Play a batch of mazes (``states`` stacked over envs) to the coverage threshold or the
     round limit with ``lax.while_loop``; returns per-episode metrics (arrays over envs).
 
-    ``policy(obs [k, 45, 45, C], state) -> actions int32[k]`` runs per env; the default is
+    ``policy(obs [k, *observation_shape], state) -> actions int32[k]`` runs per env; the default is
     the greedy local planner (greedy-1 or greedy-k, by ``env.cfg.num_agents``).
     """
 

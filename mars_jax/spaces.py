@@ -32,6 +32,9 @@ class Box:
         self.low, self.high, self.shape, self.dtype = low, high, tuple(shape), dtype
 
     def sample(self, key: jax.Array) -> jax.Array:
+        """Uniform in the box (integers: every value from low to high alike)."""
+        if jnp.issubdtype(self.dtype, jnp.integer):
+            return jax.random.randint(key, self.shape, self.low, self.high + 1, jnp.int32).astype(self.dtype)
         return jax.random.uniform(key, self.shape, self.dtype, self.low, self.high)
 
     def contains(self, x) -> jax.Array:

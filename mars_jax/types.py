@@ -74,6 +74,11 @@ class EnvConfig:
             ),
             (self.path_bound >= 1, f"path_bound must be at least 1, got {self.path_bound}"),
             (self.loop_memory >= 1, f"loop_memory must be at least 1, got {self.loop_memory}"),
+            (
+                self.observation != "distance" or self.path_bound < 255,
+                f"the distance observation holds path lengths in a byte: path_bound must be below 255, "
+                f"got {self.path_bound}",
+            ),
         ]
         checks += [
             (

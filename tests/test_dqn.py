@@ -10,8 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from tiny import small_config
 
-from mars_jax import dqn, maps, networks, replay
+from mars_jax import dqn, networks, replay
 
 
 def test_double_dqn_target_by_hand():
@@ -150,7 +151,7 @@ def test_buffer_samples_only_written_slots():
 
 
 def test_network_shapes_and_implementations_agree():
-    obs = maps.encode_observation(jax.random.randint(jax.random.key(1), (6, 45, 45), 0, 3).astype(jnp.int8))
+    obs = jax.random.randint(jax.random.key(1), (6, 45, 45), 0, 3).astype(jnp.int8)  # cell codes
     a = networks.QNetwork(features=(8, 12), implementation="im2col")
     b = networks.QNetwork(features=(8, 12), implementation="xla")
     params = a.init(jax.random.key(0), obs[:1])
@@ -163,10 +164,19 @@ def test_network_shapes_and_implementations_agree():
     assert params["params"]["Dense_0"]["kernel"].shape == (21 * 21 * 12, 25)
 
 
-def test_encode_decode_round_trip():
+@pytest.mark.parametrize("network", [networks.QNetwork, networks.ClusterQNetwork])
+def test_networks_encode_map_and_distance_observations_alike(network):
+    """A distance observation whose only reachable cell is the agent's (path length 0) encodes
+    to the map observation's float input (one-hot codes and the agent's cell): same Q-values."""
     codes = jax.random.randint(jax.random.key(2), (3, 45, 45), 0, 3).astype(jnp.int8)
-    obs = networks.encode(codes)
-    np.testing.assert_array_equal(networks.decode(obs), codes)
+    dist = jnp.full((3, 45, 45), 255, jnp.uint8).at[:, 22, 22].set(0)
+    as_map, as_dist = network(observation="map"), network(observation="distance")
+    params = as_map.init(jax.random.key(0), codes[:1])
+    q = as_map.apply(params, codes)
+    assert q.shape == (3, 25)
+    np.testing.assert_array_equal(q, as_dist.apply(params, jnp.stack([codes.astype(jnp.uint8), dist], -1)))
+    with pytest.raises(ValueError, match="'map' observation is int8, got float32"):
+        as_map.apply(params, jnp.zeros((1, 45, 45, 4)))
 
 
 @pytest.mark.parametrize(
@@ -190,18 +200,8 @@ def test_config_rejects_bad_values(key, value, match):
 @pytest.fixture(scope="session")
 def tiny_run():
     """A compiled 15x15, 8-env configuration and 6 iterations of it (learning from the 3rd)."""
-    cfg = dqn.DQNConfig(
-        size=15,
-        num_envs=8,
-        total_steps=8 * 6,
-        buffer_size=64,
-        learning_starts=16,
-        batch_size=16,
-        maze_bank=8,
-        features=(4, 8),
-        grad_steps_per_iter=2,
-        target_period=3,
-        explore_feasible=0.5,
+    cfg = small_config(
+        8, 6, buffer_size=64, learning_starts=16, batch_size=16, features=(4, 8), target_period=3
     )
     init = jax.jit(dqn.make_init(cfg))
     run = jax.jit(chex.assert_max_traces(dqn.make_run(cfg, 3), n=1))

@@ -287,7 +287,7 @@ def test_spaces():
     env = ExplorationEnv(size=31)
     assert env.action_space().n == 25
     obs_space = env.observation_space()
-    assert obs_space.shape == (45, 45, 4)
+    assert obs_space.shape == (45, 45) and obs_space.dtype == jnp.int8  # the window's cell codes
     obs, _ = env.reset(jax.random.key(0))
     assert bool(obs_space.contains(obs))
     assert bool(env.action_space().contains(env.action_space().sample(jax.random.key(1))))

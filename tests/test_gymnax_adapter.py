@@ -8,6 +8,7 @@ import pytest
 gymnax = pytest.importorskip("gymnax")
 from gymnax.wrappers.purerl import FlattenObservationWrapper, LogWrapper  # noqa: E402
 
+from mars_jax import observations  # noqa: E402
 from mars_jax.gymnax_adapter import SIX_VALUE_STEP, GymnaxExploration  # noqa: E402
 
 
@@ -49,21 +50,25 @@ def test_gymnax_wrappers_run_the_adapter_over_512_envs():
 def test_adapter_matches_the_environment():
     base = GymnaxExploration(size=15)
     params = base.default_params
+    floats = lambda o: np.asarray(observations.network_input("map", o, base.env.cfg.path_bound))  # noqa: E731
     obs, state = jax.jit(base.reset)(jax.random.key(0), params)
     obs2, state2 = jax.jit(base.env.reset)(jax.random.key(0), params)
-    np.testing.assert_array_equal(np.asarray(obs), np.asarray(obs2))
+    assert obs.dtype == jnp.float32 and obs2.dtype == jnp.int8  # gymnax's float Box; the env's codes
+    np.testing.assert_array_equal(np.asarray(obs), floats(obs2))
     a = jax.jit(base.step)(jax.random.key(1), state, jnp.int32(12), params)
     b = jax.jit(base.env.step)(jax.random.key(1), state2, jnp.int32(12), params)
-    np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(b[0]))
+    np.testing.assert_array_equal(np.asarray(a[0]), floats(b[0]))
+    np.testing.assert_array_equal(np.asarray(a[-1]["final_observation"]), floats(b[-1]["final_observation"]))
     assert float(a[2]) == float(b[2])
 
 
-@pytest.mark.parametrize("kind", ["distance", "features"])
+@pytest.mark.parametrize("kind", observations.KINDS)
 def test_adapter_observation_space_follows_the_kind(kind):
     base = GymnaxExploration(size=15, observation=kind)
     obs, _ = jax.jit(base.reset)(jax.random.key(0), base.default_params)
     space = base.observation_space(base.default_params)
-    assert space.shape == obs.shape == base.env.observation_shape
+    assert space.shape == obs.shape == observations.input_shape(kind)
+    assert obs.dtype == space.dtype == jnp.float32
     assert bool(space.contains(obs))
 
 

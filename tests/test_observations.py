@@ -1,5 +1,6 @@
 """Observation kinds and the action mask against plain references: the frontier mask against the
-planner, the distance channel against ``paths.bfs_distances``, the cluster features against a
+planner, the distance observation against ``paths.bfs_distances``, the network input of a
+hand-made window, the cluster features against a
 cell-by-cell NumPy version, and the replay forms round trip."""
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import pytest
 from mars_jax import maps, observations, paths
 from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.testing import reference
+from mars_jax.testing.walks import frontier_walks
 
 SIZE = 41
 
@@ -26,25 +28,10 @@ def visited_states():
     params = env.default_params.replace(max_rounds=1000)
     n, steps = 6, 12
 
-    @jax.jit
-    def walk(key):
-        k_reset, k_run = jax.random.split(key)
-        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
+    def record(state):  # the observations of the state before the step
+        return jax.vmap(env.observe)(state)[:, 0], jax.vmap(dist_env.observe)(state)[:, 0], state
 
-        def body(state, k):
-            k_act, k_step = jax.random.split(k)
-            mask = jax.vmap(env.frontier_mask)(state)[:, 0]
-            logits = jnp.where(mask, 0.0, -jnp.inf)
-            action = jax.random.categorical(k_act, jnp.where(mask.any(-1, keepdims=True), logits, 0.0))
-            feats = jax.vmap(env.observe)(state)[:, 0]
-            dist = jax.vmap(dist_env.observe)(state)[:, 0]
-            _, after, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(k_step, n), state, action, params
-            )
-            return after, (feats, dist, state)  # the observations of the state before the step
-
-        return jax.lax.scan(body, state, jax.random.split(k_run, steps))[1]
-
+    walk = jax.jit(lambda key: frontier_walks(env, params, key, n, steps, record))
     feats, dist, states = walk(jax.random.key(0))
     flat = lambda x: x.reshape(n * steps, *x.shape[2:])  # noqa: E731
     return env, np.asarray(flat(feats)), np.asarray(flat(dist)), jax.tree_util.tree_map(flat, states)
@@ -94,9 +81,10 @@ def test_frontier_mask_goals_are_frontier_cells_and_empty_exactly_at_dead_ends(v
     assert np.asarray(hand.frontier_mask(s))[0].tolist() == [a == 14 for a in range(25)]  # (22, 30)
 
 
-def test_distance_channel_equals_bfs_in_the_search_box(visited_states):
+def test_distance_observation_equals_bfs_in_the_search_box(visited_states):
     env, _, dist, states = visited_states
     cfg = env.cfg
+    assert dist.dtype == np.uint8 and dist.shape[1:] == (45, 45, 2)
     for i in range(0, states.round.shape[0], 5):
         s = _state(states, i)
         grid, pos = s.agents.map[0], s.agents.pos[0]
@@ -104,11 +92,30 @@ def test_distance_channel_equals_bfs_in_the_search_box(visited_states):
         d = np.asarray(paths.bfs_distances(box, jnp.array([cfg.search_box // 2] * 2), cfg.path_bound))
         off = (cfg.search_box - cfg.window) // 2
         d = d[off : off + cfg.window, off : off + cfg.window]
-        expected = np.where(d >= 0, 1.0 - d / (cfg.path_bound + 1), 0.0)
-        np.testing.assert_allclose(dist[i][..., 3], expected, rtol=0, atol=1e-6)
-        assert dist[i][cfg.window // 2, cfg.window // 2, 3] == 1.0  # the agent's own cell
+        np.testing.assert_array_equal(dist[i][..., 1], np.where(d >= 0, d, observations.UNREACHABLE_BYTE))
         window = maps.local_window(grid, pos, cfg.window)
-        np.testing.assert_array_equal(dist[i][..., :3].argmax(-1), np.asarray(window))
+        np.testing.assert_array_equal(dist[i][..., 0], np.asarray(window))
+        # The network's input: the codes one-hot, then 1 - d / (path_bound + 1) where reachable.
+        x = np.asarray(observations.network_input("distance", jnp.asarray(dist[i]), cfg.path_bound))
+        assert x.dtype == np.float32 and x.shape == (45, 45, 4)
+        np.testing.assert_array_equal(x[..., :3].argmax(-1), np.asarray(window))
+        expected = np.where(d >= 0, 1.0 - d / (cfg.path_bound + 1), 0.0)
+        np.testing.assert_allclose(x[..., 3], expected, atol=1e-6)
+        assert x[cfg.window // 2, cfg.window // 2, 3] == 1.0  # the agent's own cell
+
+
+def test_network_input_of_a_hand_made_window():
+    codes = np.full((45, 45), maps.WALL, np.int8)
+    codes[20:25, 22] = maps.FREE
+    codes[0, 0] = maps.UNKNOWN
+    x = np.asarray(observations.network_input("map", jnp.asarray(codes), 96))
+    assert x.shape == (45, 45, 4) and x.dtype == np.float32
+    np.testing.assert_array_equal(x[..., :3].sum(-1), 1.0)
+    assert x[0, 0].tolist() == [1, 0, 0, 0] and x[21, 22].tolist() == [0, 1, 0, 0]
+    assert x[22, 22].tolist() == [0, 1, 0, 1] and x[1, 1].tolist() == [0, 0, 1, 0]
+    assert x[..., 3].sum() == 1.0  # the agent's cell only
+    with pytest.raises(ValueError, match="'map' observation is int8, got float32"):
+        observations.network_input("map", jnp.asarray(x), 96)
 
 
 def test_cluster_features_equal_the_cell_by_cell_reference(visited_states):
@@ -134,12 +141,13 @@ def test_replay_forms_round_trip(kind, visited_states):
         obs = jnp.asarray(dist[:8])
     else:
         obs = jax.vmap(ExplorationEnv(size=SIZE).observe)(_state(states, slice(0, 8)))[:, 0]
-    stored = observations.compact(kind, obs, env.cfg.path_bound)
-    back = observations.expand(kind, stored, env.cfg.path_bound)
+    stored = observations.compact(kind, obs)
+    back = observations.expand(kind, stored)
     if kind == "features":  # float16: a relative error below 1e-3
         assert stored["features"].dtype == jnp.float16
         np.testing.assert_allclose(back, obs, rtol=1e-3, atol=1e-3)
     else:  # exact
+        assert back.dtype == obs.dtype
         np.testing.assert_array_equal(np.asarray(back), np.asarray(obs))
     nbytes = sum(x[0].nbytes for x in jax.tree_util.tree_leaves(stored))
     assert (
@@ -154,6 +162,11 @@ def test_observation_space_follows_the_kind(kind):
     space = env.observation_space()
     obs = env.observe(env.new_maze(jax.random.key(0), env.default_params))
     assert space.shape == observations.shape(kind) and obs.shape == (2, *space.shape)
+    assert obs.dtype == space.dtype == observations.dtype(kind)
     assert bool(space.contains(obs[0])) and bool(space.contains(obs[1]))
+    sample = space.sample(jax.random.key(1))
+    assert sample.dtype == space.dtype and bool(space.contains(sample))
     with pytest.raises(ValueError, match="observation must be one of"):
         ExplorationEnv(size=15, observation="pixels")
+    with pytest.raises(ValueError, match="path_bound must be below 255, got 255"):
+        ExplorationEnv(size=15, observation="distance", path_bound=255)

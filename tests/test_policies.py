@@ -35,8 +35,8 @@ def test_random_feasible_picks_only_feasible_clusters():
 
 def test_q_argmax_takes_the_best_cluster():
     net = networks.QNetwork(features=(2, 2))
-    params = net.init(jax.random.key(0), jnp.zeros((1, 45, 45, 4)))
-    obs = networks.encode(jax.random.randint(jax.random.key(1), (3, 45, 45), 0, 3).astype(jnp.int8))
+    params = net.init(jax.random.key(0), jnp.zeros((1, 45, 45), jnp.int8))
+    obs = jax.random.randint(jax.random.key(1), (3, 45, 45), 0, 3).astype(jnp.int8)
     actions = policies.q_argmax(net, params)(obs, None)
     np.testing.assert_array_equal(actions, np.argmax(net.apply(params, obs), axis=-1))
     assert actions.dtype == jnp.int32

@@ -87,7 +87,7 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
 
 def test_model_export_and_load_errors(tmp_path):
     cfg = dqn.DQNConfig(**{**TINY, "features": tuple(TINY["features"])})
-    params = cfg.network().init(jax.random.key(0), np.zeros((1, 45, 45, 4), np.float32))
+    params = cfg.init_params(jax.random.key(0))
     path = checkpoint.export_model(tmp_path / "model", cfg, params, {"note": "x"})
     cfg2, params2, meta = checkpoint.load_model(path)
     assert cfg2 == cfg and meta["note"] == "x"
@@ -245,6 +245,6 @@ def test_shipped_configs_and_model_load():
     assert cfg == default
     from mars_jax.env import ExplorationEnv
 
-    shape = ExplorationEnv(cfg.env_config()).observation_shape
-    q = cfg.network().apply(params, np.zeros((2, *shape), np.float32))
+    space = ExplorationEnv(cfg.env_config()).observation_space()
+    q = cfg.network().apply(params, np.zeros((2, *space.shape), space.dtype))
     assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()

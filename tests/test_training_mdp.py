@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from tiny import small_config
 
 from mars_jax import config as config_lib
 from mars_jax import dqn, maps, observations, replay
@@ -102,8 +103,7 @@ def collected(request):
 
 def test_every_slot_holds_its_transition(collected):
     cfg, s0, data, steps = collected
-    bound = dqn.make_env(cfg).cfg.path_bound
-    compact = lambda o: np.asarray(observations.compact(cfg.observation, o, bound)["features"])  # noqa: E731
+    compact = lambda o: np.asarray(observations.compact(cfg.observation, o)["features"])  # noqa: E731
     seen = {"dead_end": 0, "truncated": 0, "maze_done": 0}
     for t, (obs, reward, info, _) in enumerate(steps):
         np.testing.assert_array_equal(data.obs["features"][t], compact(obs), err_msg=f"t={t}")
@@ -181,12 +181,11 @@ def test_loss_uses_online_argmax_and_target_value(masked, collected):
     bits = jax.random.bits(jax.random.key(5), (16,), jnp.uint32) & jnp.uint32(2**25 - 1) | jnp.uint32(1)
     batch = batch.replace(next_mask=bits)
     net = cfg.network()
-    shape = dqn.make_env(cfg).observation_shape
-    online, target = (net.init(jax.random.key(k), jnp.zeros((1, *shape))) for k in (10, 11))
+    online, target = (cfg.init_params(jax.random.key(k)) for k in (10, 11))
     loss, _ = jax.jit(dqn.make_loss(cfg))(online, target, batch, 0.0)
 
     def by_hand(argmax_params, value_params, use_mask=masked):
-        expand = lambda o: observations.expand(cfg.observation, o, 96)  # noqa: E731
+        expand = lambda o: observations.expand(cfg.observation, o)  # noqa: E731
         q = net.apply(online, expand(batch.obs))
         nxt = expand(batch.next_obs)
         qa, qv = net.apply(argmax_params, nxt), net.apply(value_params, nxt)
@@ -253,11 +252,9 @@ def test_masked_feature_agent_learns_to_agree_with_greedy():
     """A short masked, feature-observing run on 15x15 mazes: its argmax agrees with the greedy
     planner far more often than the own-cluster base rate (the share of decisions where greedy
     picks cluster 12), and more than at its start."""
-    cfg = dqn.DQNConfig(
-        size=15,
-        num_envs=32,
-        total_steps=32 * 150,
-        maze_bank=32,
+    cfg = small_config(
+        32,
+        150,
         buffer_size=4096,
         learning_starts=256,
         batch_size=64,
