@@ -32,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
 from mars_jax import dqn, observations  # noqa: E402
 from mars_jax.env import ExplorationEnv  # noqa: E402
+from mars_jax.testing.walks import frontier_walks  # noqa: E402
 from mars_jax.types import EnvConfig  # noqa: E402
 
 PAIRS = (
@@ -52,31 +53,12 @@ def collect(size: int, num_states: int, key: jax.Array):
     params = env.params_with_maze_bank(jax.random.fold_in(key, 1), num_envs, env.default_params)
     steps = -(-num_states // num_envs)
 
-    @jax.jit
-    def walk(key):
-        k_reset, k_run = jax.random.split(key)
-        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, num_envs), params)
+    def record(state):
+        plan = jax.tree_util.tree_map(lambda x: x[:, 0], state.plan)
+        obs = {k: jax.vmap(v.observe)(state)[:, 0] for k, v in views.items()}
+        return obs, plan.greedy_action, plan.frontier, ~plan.dead_end
 
-        def body(state, k):
-            k_a, k_u = jax.random.split(k)
-            plan = jax.tree_util.tree_map(lambda x: x[:, 0], state.plan)
-            mask = plan.frontier
-            logits = jnp.where(mask, 0.0, -jnp.inf)
-            rand = jax.random.categorical(k_a, jnp.where(mask.any(-1, keepdims=True), logits, 0.0))
-            action = jnp.where(jax.random.uniform(k_u, (num_envs,)) < 0.2, rand, plan.greedy_action)
-            out = (
-                {k: jax.vmap(v.observe)(state)[:, 0] for k, v in views.items()},
-                plan.greedy_action,
-                mask,
-                ~plan.dead_end,
-            )
-            _, state, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(k, num_envs), state, action.astype(jnp.int32), params
-            )
-            return state, out
-
-        return jax.lax.scan(body, state, jax.random.split(k_run, steps))[1]
-
+    walk = jax.jit(lambda key: frontier_walks(env, params, key, num_envs, steps, record, random_share=0.2))
     obs, label, mask, valid = walk(key)
     flat = lambda x: np.asarray(x).reshape(-1, *x.shape[2:])  # noqa: E731
     keep = flat(valid)

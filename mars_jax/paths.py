@@ -18,7 +18,8 @@ items by masking rather than by the per-item selects a vmapped ``while_loop`` wo
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -149,6 +150,14 @@ def _nonempty(x: jax.Array) -> jax.Array:
 # --------------------------------------------------------------------------- distance field
 
 
+@functools.cache
+def _batched(core: Callable[..., tuple], *static: Any) -> Callable[..., tuple]:
+    """``core(*arrays, *static)`` (arrays with a leading batch axis) as one jitted per-item
+    function whose ``vmap`` runs the whole batch at once (``batching.whole_batch``); one per
+    core and static bounds, so every query of a kind shares its compiled function."""
+    return jax.jit(batching.whole_batch(lambda *arrays: core(*arrays, *static)))
+
+
 def _distances_core(free, source, max_dist: int):
     b, h, w = free.shape
     nbits = max(1, int(max_dist).bit_length())
@@ -176,11 +185,6 @@ def _distances_core(free, source, max_dist: int):
     return (jnp.where(unpack(jnp.moveaxis(seen, -1, 0), w), dist, UNREACHABLE),)
 
 
-@functools.cache
-def _distances_fn(max_dist: int):
-    return jax.jit(batching.whole_batch(lambda f, s: _distances_core(f, s, max_dist)))
-
-
 def bfs_distances(free: jax.Array, source: jax.Array, max_dist: int) -> jax.Array:
     """BFS distance from ``source`` to every cell, through 4-connected FREE cells.
 
@@ -191,7 +195,7 @@ def bfs_distances(free: jax.Array, source: jax.Array, max_dist: int) -> jax.Arra
     Returns:
       int32[H, W]: the distance, or UNREACHABLE (-1) where no path of length <= max_dist exists.
     """
-    return _distances_fn(int(max_dist))(free, jnp.asarray(source, jnp.int32))[0]
+    return _batched(_distances_core, int(max_dist))(free, jnp.asarray(source, jnp.int32))[0]
 
 
 @functools.partial(jax.jit, static_argnames=("size", "max_dist"))
@@ -252,11 +256,6 @@ def _nearest_core(free, target, source, max_dist: int):
     return found, cell, dist
 
 
-@functools.cache
-def _nearest_fn(max_dist: int):
-    return jax.jit(batching.whole_batch(lambda f, t, s: _nearest_core(f, t, s, max_dist)))
-
-
 def nearest_target(
     free: jax.Array, target: jax.Array, source: jax.Array, max_dist: int
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -269,7 +268,7 @@ def nearest_target(
       (found bool, cell int32[2], dist int32). Among targets at the same distance the first in
       row-major order is returned. When none is reachable: (False, source, UNREACHABLE).
     """
-    return _nearest_fn(int(max_dist))(free, target, jnp.asarray(source, jnp.int32))
+    return _batched(_nearest_core, int(max_dist))(free, target, jnp.asarray(source, jnp.int32))
 
 
 # --------------------------------------------------------------------------- shortest path
@@ -332,11 +331,6 @@ def _path_core(free, source, goal_mask, max_len: int, keep: int | None = None):
     return path, jnp.where(found, length, UNREACHABLE), found
 
 
-@functools.cache
-def _path_fn(max_len: int, keep: int | None = None):
-    return jax.jit(batching.whole_batch(lambda f, s, g: _path_core(f, s, g, max_len, keep)))
-
-
 def shortest_path(
     free: jax.Array, source: jax.Array, target: jax.Array, max_len: int
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -352,7 +346,7 @@ def shortest_path(
     target = jnp.asarray(target, jnp.int32)
     h, w = free.shape
     goal = (jnp.arange(h)[:, None] == target[0]) & (jnp.arange(w)[None, :] == target[1])
-    return _path_fn(int(max_len))(free, jnp.asarray(source, jnp.int32), goal)
+    return _batched(_path_core, int(max_len), None)(free, jnp.asarray(source, jnp.int32), goal)
 
 
 def nearest_path(
@@ -366,7 +360,7 @@ def nearest_path(
     ``max_len``), else ``path[length]`` is the target ``nearest_target`` returns.
     """
     keep = None if keep is None or keep >= max_len else int(keep)
-    return _path_fn(int(max_len), keep)(free, jnp.asarray(source, jnp.int32), target)
+    return _batched(_path_core, int(max_len), keep)(free, jnp.asarray(source, jnp.int32), target)
 
 
 def trace_field(field: jax.Array, goal: jax.Array, max_len: int) -> jax.Array:
@@ -576,11 +570,6 @@ def _lattice_distances_core(free, source, max_dist: int):
     return (jnp.where(free & (dist <= max_dist), dist, UNREACHABLE),)
 
 
-@functools.cache
-def _lattice_distances_fn(max_dist: int):
-    return jax.jit(batching.whole_batch(lambda f, s: _lattice_distances_core(f, s, max_dist)))
-
-
 @functools.partial(jax.jit, static_argnames=("size", "max_dist"))
 def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_dist: int) -> jax.Array:
     """``local_distances`` by the node search where it is exact, for mazes of corridor width 1
@@ -605,15 +594,10 @@ def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_d
     )
     box = box & inside
     on_lattice = ~jnp.any(box[::2, ::2])
-    dist = _lattice_distances_fn(int(max_dist))(box, shift + half)[0]
+    dist = _batched(_lattice_distances_core, int(max_dist))(box, shift + half)[0]
     dist = jax.lax.dynamic_slice(dist, (shift[0], shift[1]), (size, size))
     grid_search = functools.partial(local_distances, size=size, max_dist=max_dist)
     return batching.where_needed(grid_search, ~on_lattice, dist, free, source)
-
-
-@functools.cache
-def _lattice_nearest_fn(max_dist: int):
-    return jax.jit(batching.whole_batch(lambda f, t, s: _lattice_nearest_core(f, t, s, max_dist)))
 
 
 def nearest_target_lattice(
@@ -626,4 +610,4 @@ def nearest_target_lattice(
     map of a ``maze.generate(..., width=1, thickness=1)`` maze. Same arguments and results as
     ``nearest_target``; each pass covers a quarter of the cells and half the distance.
     """
-    return _lattice_nearest_fn(int(max_dist))(free, target, jnp.asarray(source, jnp.int32))
+    return _batched(_lattice_nearest_core, int(max_dist))(free, target, jnp.asarray(source, jnp.int32))

@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+from grids import cells, mask
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -29,24 +30,18 @@ def test_merge_is_symmetric_idempotent_and_keeps_known_cells(seed):
 
 
 def test_frontier_on_a_hand_made_map():
-    grid = np.array(
-        [
-            [W, W, W, W, W],
-            [W, F, F, F, U],
-            [W, F, W, F, U],
-            [W, F, F, U, U],
-        ],
-        np.int8,
-    )
-    expected = np.array(
-        [
-            [0, 0, 0, 0, 0],
-            [0, 0, 0, 1, 0],
-            [0, 0, 0, 1, 0],
-            [0, 0, 1, 0, 0],
-        ],
-        bool,
-    )
+    grid = cells("""
+        #####
+        #...?
+        #.#.?
+        #..??
+    """)
+    expected = mask("""
+        .....
+        ...x.
+        ...x.
+        ..x..
+    """)  # FREE cells next to an UNKNOWN one
     np.testing.assert_array_equal(np.asarray(maps.frontier(jnp.asarray(grid))), expected)
 
 

@@ -2,6 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from grids import cells
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -33,14 +34,14 @@ def test_pack_unpack_round_trip(width):
 
 
 def test_distances_on_a_hand_made_grid():
-    free = np.array(
-        [
-            [1, 1, 1, 0, 1],
-            [0, 0, 1, 0, 1],
-            [1, 1, 1, 1, 1],
-            [1, 0, 0, 0, 0],
-        ],
-        bool,
+    free = (
+        cells("""
+        ...#.
+        ##.#.
+        .....
+        .####
+    """)
+        == maps.FREE
     )
     d = np.asarray(paths.bfs_distances(jnp.asarray(free), jnp.array([0, 0]), 20))
     expected = np.array(
@@ -238,7 +239,7 @@ def test_queries_do_not_retrace():
     for i in range(4):
         target = jnp.asarray(rng.random(free.shape[1:]) < 0.1)
         query(jnp.asarray(free[i]), target, jnp.asarray(src[i]))
-    fn = paths._nearest_fn(30)
+    fn = paths._batched(paths._nearest_core, 30)
     paths.nearest_target(jnp.asarray(free[0]), jnp.asarray(free[0]), jnp.asarray(src[0]), 30)
     before = fn._cache_size()
     assert before >= 1
