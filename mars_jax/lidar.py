@@ -145,11 +145,16 @@ def scan_patch(
     may show as WALL; ``reveal`` drops them. Under ``jax.vmap`` the agents are moved to the
     last axis (a custom batching rule), which makes the ray gathers contiguous.
     """
-    table = ray_table(num_rays, max_range)
-    side = 2 * table.radius + 1
-    local = patch(truth, pos, table.radius).reshape(-1)
-    seen = _seen_fn(num_rays, max_range)(local)
-    return jnp.where(seen, local, UNKNOWN).reshape(side, side).astype(CELL_DTYPE)
+    return scan_of_patch(patch(truth, pos, ray_table(num_rays, max_range).radius), num_rays, max_range)
+
+
+def scan_of_patch(local: jax.Array, num_rays: int = NUM_RAYS, max_range: int = MAX_RANGE) -> jax.Array:
+    """``scan_patch`` from the ground truth's patch around the agent: ``local`` int8[2p+1, 2p+1]
+    (``patch``: WALL outside the grid) -> the revealed codes, int8[2p+1, 2p+1]."""
+    side = local.shape[-1]
+    flat = local.reshape(-1)
+    seen = _seen_fn(num_rays, max_range)(flat)
+    return jnp.where(seen, flat, UNKNOWN).reshape(side, side).astype(CELL_DTYPE)
 
 
 def merge_patch(grid: jax.Array, codes: jax.Array, pos: jax.Array) -> jax.Array:

@@ -66,15 +66,29 @@ MIN_TIER = 8  # the walk's shortest item prefix (``walk``'s batching rule)
 def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfig, count_own: bool) -> Walk:
     """``walk`` over a leading batch axis B (every argument batched)."""
     b, n = path.shape[:2]
-    items = jnp.arange(b)
-    idx = jnp.arange(n)
+    stride = cfg.scan_stride
     steps = steps[:, None]
-    stops = (idx >= 1) & (idx <= steps) & ((idx % cfg.scan_stride == 0) | (idx == steps))
-    seen = scanned[items[:, None], path[..., 0], path[..., 1]] != 0
+    # Which scan stops are new is looked up for the path's first ``head`` cells only (every
+    # local path fits; a longer global path scans its later stops whether or not they were
+    # scanned before, which changes no map and no count): the set-up costs B * head, not
+    # B * max_path.
+    head = min(n, cfg.path_bound + 1)
+    idx = jnp.arange(head)
+    stops = (idx >= 1) & (idx <= steps) & ((idx % stride == 0) | (idx == steps))
+    first = path[:, :head]
+    seen = scanned[jnp.arange(b)[:, None], first[..., 0], first[..., 1]] != 0
     todo = stops & ~seen
     rank = jnp.cumsum(todo, axis=1) - 1
-    order = jnp.zeros((b, n), jnp.int32).at[items[:, None], jnp.where(todo, rank, n)].set(idx, mode="drop")
-    count = jnp.sum(todo, axis=1, dtype=jnp.int32)
+    rows = jnp.arange(b)[:, None]
+    order = jnp.zeros((b, head), jnp.int32).at[rows, jnp.where(todo, rank, head)].set(idx, mode="drop")
+    in_head = jnp.sum(todo, axis=1, dtype=jnp.int32)
+    # Stops past the head: the multiples of the stride from ``tail0`` to the last step, and the
+    # last step itself when it is not one.
+    steps = steps[:, 0]
+    tail0 = -(-head // stride) * stride
+    multiples = jnp.where(steps >= tail0, steps // stride - tail0 // stride + 1, 0)
+    in_tail = multiples + ((steps >= head) & (steps % stride != 0))
+    count = in_head + in_tail
     perm = jnp.argsort(-count, stable=True).astype(jnp.int32)  # most scans first
     desc = count[perm]
     radius = lidar.ray_table(cfg.num_rays, cfg.lidar_range).radius
@@ -86,13 +100,17 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
         left = desc[:m]
 
         def body(s):
-            j, agent_map, swarm_map, new, new_free, new_own = s
-            cell = path[who, order[who, j]]  # [m, 2]
-            codes = jax.vmap(lidar.scan_patch, in_axes=(0, 0, None, None))(
-                truth[who], cell, cfg.num_rays, cfg.lidar_range
-            )
-            codes = jnp.where((j < left)[:, None, None], codes, maps.UNKNOWN)  # done: merge nothing
+            j, agent_map, scanned, swarm_map, new, new_free, new_own = s
+            t = j - in_head[who]  # the scan's place past the head (negative: in the head)
+            past = jnp.where(t < multiples[who], tail0 + t * stride, steps[who])
+            at_step = jnp.where(t < 0, order[who, jnp.minimum(j, head - 1)], past)
+            cell = path[who, at_step]  # [m, 2]
+            active = j < left
             at = _patch_at(who, cell, side, swarm_map.shape[1:])
+            # The truth's patches read straight from the batch (``truth[who]`` would copy whole maps).
+            lidar_scan = jax.vmap(lambda local: lidar.scan_of_patch(local, cfg.num_rays, cfg.lidar_range))
+            codes = lidar_scan(_read(truth, at))
+            codes = jnp.where(active[:, None, None], codes, maps.UNKNOWN)  # done: merge nothing
             before = _read(swarm_map, at)  # off the grid: WALL, never new
             fresh = (codes != maps.UNKNOWN) & (before == maps.UNKNOWN)
             new = new.at[who].add(jnp.sum(fresh, axis=(1, 2), dtype=jnp.int32))
@@ -106,7 +124,9 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
                 own = (codes != maps.UNKNOWN) & (own_before == maps.UNKNOWN)
                 new_own = new_own.at[who].add(jnp.sum(own, axis=(1, 2), dtype=jnp.int32))
             agent_map = _write(agent_map, at, maps.merge(own_before, codes))
-            return j + 1, agent_map, swarm_map, new, new_free, new_own
+            h = scanned.shape[1]  # a row past the grid: dropped (items done scanning)
+            scanned = scanned.at[who, jnp.where(active, cell[:, 0], h), cell[:, 1]].set(1, mode="drop")
+            return j + 1, agent_map, scanned, swarm_map, new, new_free, new_own
 
         return body
 
@@ -114,16 +134,14 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
     while sizes[-1] // 2 >= MIN_TIER:
         sizes.append(sizes[-1] // 2)
     zero = jnp.zeros(b, jnp.int32)
-    state = (jnp.int32(0), agent_map, swarm_map, zero, zero, zero)
+    state = (jnp.int32(0), agent_map, scanned, swarm_map, zero, zero, zero)
     for t, m in enumerate(sizes):
         # Tier m serves the scans at which at most m items still scan: it ends where the
         # (next tier's size)-th item has no scan left.
         end = desc[sizes[t + 1]] if t + 1 < len(sizes) else desc[0]
         state = jax.lax.while_loop(lambda s, end=end: s[0] < end, scan(m), state)
-    _, agent_map, swarm_map, new, new_free, new_own = state
-    # ``| seen``: the write depends on the read, so XLA updates ``scanned`` in place (a write
-    # independent of the read above made it copy the batch's whole array first).
-    scanned = scanned.at[items[:, None], path[..., 0], path[..., 1]].max((stops | seen).astype(scanned.dtype))
+    _, agent_map, scanned, swarm_map, new, new_free, new_own = state
+    # Every scan marked its cell in ``scanned``; the stops skipped were marked already.
     return Walk(agent_map, scanned, swarm_map, new, new_free, new_own if count_own else new)
 
 
@@ -171,7 +189,17 @@ def in_range(pos: jax.Array, comm_range: jax.Array) -> jax.Array:
 def rendezvous(agent_maps: jax.Array, pos: jax.Array, comm_range: jax.Array) -> jax.Array:
     """Every pair within range merges maps: agent i gets the union of the maps of all agents
     within range of it (maps int8[k, L, L] as they were before this exchange)."""
-    if agent_maps.shape[0] == 1:  # one agent: nothing to exchange
+    k = agent_maps.shape[0]
+    if k == 1:  # one agent: nothing to exchange
         return agent_maps
     near = in_range(pos, comm_range)
-    return jnp.max(jnp.where(near[:, :, None, None], agent_maps[None], maps.UNKNOWN), axis=1)
+    # One select and max per pair (k is static): a max over a broadcast [k, k, L, L] select ran
+    # 12x slower on XLA's CPU backend (a probe on [512, 5, 100, 100] maps: 47 against 3.7 ms).
+    merged = []
+    for i in range(k):
+        union = jnp.where(near[i, i], agent_maps[i], maps.UNKNOWN)
+        for j in range(k):
+            if j != i:
+                union = jnp.maximum(union, jnp.where(near[i, j], agent_maps[j], maps.UNKNOWN))
+        merged.append(union)
+    return jnp.stack(merged)

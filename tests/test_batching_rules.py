@@ -1,12 +1,14 @@
-"""The batch-level rules (``batching.where_needed``, ``moves.walk``,
+"""The batch-level rules (``batching.where_needed``, ``moves.walk``, ``moves.rendezvous``,
 ``planners.greedy_global`` under ``jax.vmap``) give every item exactly its own result."""
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import moves, planners, rollout
+from mars_jax import maps, moves, planners, rollout
 from mars_jax.env import GREEDY, SwarmEnv
 
 B = 40  # items: the walk's tiers run 40, 20, 10 (MIN_TIER 8); the planner's compact branch holds 5
@@ -94,3 +96,70 @@ def test_where_needed_with_unbatched_arguments(needing):
         -1.0,
     )
     np.testing.assert_array_equal(np.asarray(out), want)
+
+
+@pytest.mark.parametrize("stride", [1, 3])
+def test_walk_past_the_looked_up_head_equals_the_reference(stride):
+    """Long walks (global paths) with a short ``path_bound``, so most stops lie past the head
+    whose scanned cells the walk looks up; some path cells were scanned from before. The maps,
+    counts and scanned cells equal a plain walk that scans every stop."""
+    from mars_jax import maze, paths
+    from mars_jax.testing import reference
+
+    size, n = 31, 6
+    cfg = dataclasses.replace(SwarmEnv(size=size).cfg, path_bound=7, scan_stride=stride)
+    rng = np.random.default_rng(stride)
+    keys = jax.random.split(jax.random.key(stride), n)
+    truths = np.asarray(maze.generate_batch(keys, size, loop_fraction=0.1))
+    items = []
+    for t in truths:
+        free = np.argwhere(t == maps.FREE)
+        a, z = free[rng.choice(len(free), 2, replace=False)]
+        path, length, found = paths.shortest_path(jnp.asarray(t == maps.FREE), a, z, cfg.max_path)
+        assert bool(found)
+        path, steps = np.asarray(path), int(length)
+        before = rng.choice(steps + 1, size=max(1, steps // 3), replace=False)  # scanned earlier
+        own = np.zeros_like(t)
+        scanned = np.zeros(t.shape, np.uint8)
+        for c in path[before]:
+            reference.lidar_reveal(own, t, tuple(c))
+            scanned[tuple(c)] = 1
+        other = reference.lidar_reveal(np.zeros_like(t), t, tuple(free[0]))  # a teammate's scan
+        items.append((t, own, scanned, np.maximum(own, other), path, steps))
+    args = [jnp.asarray(np.stack(x)) for x in zip(*items)]
+    assert max(x[-1] for x in items) > 3 * cfg.path_bound  # most stops past the head
+    got = jax.jit(jax.vmap(lambda *a: moves.walk(*a, cfg, True)))(*args)
+    for i, (t, own_before, scanned, swarm, path, steps) in enumerate(items):
+        own, scanned = own_before.copy(), scanned.copy()
+        for s in range(1, steps + 1):
+            if s % stride == 0 or s == steps:
+                reference.lidar_reveal(own, t, tuple(path[s]))
+                scanned[tuple(path[s])] = 1
+        merged = np.maximum(swarm, own)
+        fresh = (merged != maps.UNKNOWN) & (swarm == maps.UNKNOWN)
+        np.testing.assert_array_equal(np.asarray(got.agent_map[i]), own, err_msg=f"item {i}")
+        np.testing.assert_array_equal(np.asarray(got.swarm_map[i]), merged, err_msg=f"item {i}")
+        np.testing.assert_array_equal(np.asarray(got.scanned[i]), scanned, err_msg=f"item {i}")
+        assert int(got.new[i]) == int(fresh.sum())
+        assert int(got.new_free[i]) == int((fresh & (merged == maps.FREE)).sum())
+        assert int(got.new_own[i]) == int(((own != maps.UNKNOWN) & (own_before == maps.UNKNOWN)).sum())
+
+
+def test_rendezvous_equals_the_pairwise_union():
+    """Each agent's map after the exchange is the union (max) of the maps of the agents within
+    range of it, taken before the exchange (a plain double loop), batched over envs."""
+    rng = np.random.default_rng(0)
+    n, k, size = 16, 5, 15
+    agent_maps = rng.integers(0, 3, (n, k, size, size)).astype(np.int8)
+    pos = rng.integers(0, size, (n, k, 2)).astype(np.int32)
+    pos[:4, 1] = pos[:4, 0] + np.array([3, 4])  # exactly 5 cells apart: in range
+    pos[4:8, 1] = pos[4:8, 0] + np.array([3, 5])  # sqrt(34) > 5: not
+    got = np.asarray(jax.jit(jax.vmap(moves.rendezvous, in_axes=(0, 0, None)))(agent_maps, pos, 5.0))
+    for e in range(n):
+        for i in range(k):
+            want = np.full((size, size), maps.UNKNOWN, np.int8)
+            for j in range(k):
+                if np.sum((pos[e, i] - pos[e, j]) ** 2) <= 25:
+                    want = np.maximum(want, agent_maps[e, j])
+            np.testing.assert_array_equal(got[e, i], want, err_msg=f"env {e}, agent {i}")
+    assert (got[:4, 0] >= np.maximum(agent_maps[:4, 0], agent_maps[:4, 1])).all()  # the pair 5 apart met
