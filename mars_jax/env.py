@@ -168,8 +168,9 @@ class _Base:
         return observations.shape(self.cfg.observation, self.cfg.window, self.cfg.clusters_per_side)
 
     def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
-        """``"map"``: int8 cell codes in [0, 2]; ``"distance"``: uint8 in [0, 255] (codes, path
-        lengths); ``"features"``: float32 in [-1, 1]."""
+        """``"map"``: int8 cell codes in [0, 2]; ``"distance"``: uint8 in [0, 255] (codes in
+        [0, 2], path lengths up to ``path_bound`` or 255: the box bounds both channels alike, so
+        its ``sample`` is not a realistic observation); ``"features"``: float32 in [-1, 1]."""
         kind = self.cfg.observation
         low, high = {"map": (0, maps.WALL), "distance": (0, 255), "features": (-1.0, 1.0)}[kind]
         return spaces.Box(low, high, self.observation_shape, observations.dtype(kind))

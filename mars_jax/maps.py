@@ -1,4 +1,4 @@
-"""Occupancy maps: cell codes, merging, frontiers, the local window and the observation.
+"""Occupancy maps: cell codes, merging, frontiers, the local window and its one-hot encoding.
 
 Every map in mars_jax is an ``int8[H, W]`` array of cell codes. Ground truth holds only
 ``FREE`` and ``WALL``; an agent's map also holds ``UNKNOWN``. Because a known cell always
@@ -102,7 +102,8 @@ def cluster_index_map(size: int = WINDOW_SIZE, per_side: int = CLUSTERS_PER_SIDE
 
 
 def encode_observation(window: jax.Array) -> jax.Array:
-    """Observation float32[S, S, 4] from a local window int8[S, S] centred on the agent.
+    """The networks' float input float32[S, S, 4] of a local window int8[S, S] centred on the
+    agent (the ``"map"`` observation; ``observations.network_input``).
 
     Channels: UNKNOWN, FREE, WALL (one-hot) and the agent's own cell (the centre).
     """

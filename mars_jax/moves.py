@@ -21,7 +21,7 @@ class Walk(NamedTuple):
     """What a walk leaves behind (``walk``)."""
 
     agent_map: jax.Array  # int8[L, L] the agent's map G_i after the walk's scans
-    scanned: jax.Array  # bool[L, L] cells it has scanned from
+    scanned: jax.Array  # uint8[L, L] cells it has scanned from (1)
     swarm_map: jax.Array  # int8[L, L] the swarm map U
     new: jax.Array  # int32 cells that became known in U (Eq. 1's new squares, SPEC's reading)
     new_free: jax.Array  # int32 how many of them are FREE (U's coverage count)
@@ -41,8 +41,10 @@ def walk(
     """Walk ``path[0..steps]`` scanning along the way (every ``cfg.scan_stride``-th cell and the
     last), merging each scan into the agent's map and the swarm map.
 
-    A cell the agent has scanned from before cannot show it anything new, so only the other
-    scan cells are scanned (exactly the same maps, fewer scans). ``count_own`` (static) also
+    A cell the agent has scanned from before cannot show it anything new, so such stops among
+    the path's first ``cfg.path_bound + 1`` cells (all of a local path) are skipped; a longer
+    global path scans its later stops whether or not they were scanned from (the same maps and
+    counts either way, a cheaper set-up). ``count_own`` (static) also
     counts the cells new to the agent's own map (with one agent G_i is U and the two agree).
 
     Under ``jax.vmap`` a batching rule walks the whole batch at once without per-item selects

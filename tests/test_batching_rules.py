@@ -98,36 +98,43 @@ def test_where_needed_with_unbatched_arguments(needing):
     np.testing.assert_array_equal(np.asarray(out), want)
 
 
-@pytest.mark.parametrize("stride", [1, 3])
+@pytest.mark.parametrize("stride", [1, 3, 4])
 def test_walk_past_the_looked_up_head_equals_the_reference(stride):
     """Long walks (global paths) with a short ``path_bound``, so most stops lie past the head
-    whose scanned cells the walk looks up; some path cells were scanned from before. The maps,
-    counts and scanned cells equal a plain walk that scans every stop."""
+    whose scanned cells the walk looks up; some path cells were scanned from before. Each maze's
+    path is walked whole and cut at 0, head - 1, head, the first stride multiple past the head
+    and one more (24 items: two tiers). The maps, counts and scanned cells equal a plain walk
+    that scans every stop."""
     from mars_jax import maze, paths
     from mars_jax.testing import reference
 
-    size, n = 31, 6
+    size, mazes = 31, 4
     cfg = dataclasses.replace(SwarmEnv(size=size).cfg, path_bound=7, scan_stride=stride)
+    head = cfg.path_bound + 1
+    tail0 = -(-head // stride) * stride
     rng = np.random.default_rng(stride)
-    keys = jax.random.split(jax.random.key(stride), n)
+    keys = jax.random.split(jax.random.key(stride), mazes)
     truths = np.asarray(maze.generate_batch(keys, size, loop_fraction=0.1))
     items = []
     for t in truths:
         free = np.argwhere(t == maps.FREE)
-        a, z = free[rng.choice(len(free), 2, replace=False)]
-        path, length, found = paths.shortest_path(jnp.asarray(t == maps.FREE), a, z, cfg.max_path)
-        assert bool(found)
-        path, steps = np.asarray(path), int(length)
-        before = rng.choice(steps + 1, size=max(1, steps // 3), replace=False)  # scanned earlier
+        a = free[rng.integers(len(free))]
+        far = reference.bfs_distances(t == maps.FREE, tuple(a))
+        z = np.unravel_index(np.argmax(far), far.shape)  # the farthest cell: a long global path
+        path, length, found = paths.shortest_path(jnp.asarray(t == maps.FREE), a, z, size * size)
+        assert bool(found) and int(length) > 3 * cfg.path_bound
+        path = np.asarray(path)
+        # Cells scanned from earlier (never the start: a walk of 0 steps must leave it unmarked).
+        before = rng.choice(np.arange(1, int(length) + 1), size=int(length) // 3, replace=False)
         own = np.zeros_like(t)
         scanned = np.zeros(t.shape, np.uint8)
         for c in path[before]:
             reference.lidar_reveal(own, t, tuple(c))
             scanned[tuple(c)] = 1
         other = reference.lidar_reveal(np.zeros_like(t), t, tuple(free[0]))  # a teammate's scan
-        items.append((t, own, scanned, np.maximum(own, other), path, steps))
+        for steps in (int(length), 0, head - 1, head, tail0, tail0 + 1):
+            items.append((t, own, scanned, np.maximum(own, other), path, steps))
     args = [jnp.asarray(np.stack(x)) for x in zip(*items)]
-    assert max(x[-1] for x in items) > 3 * cfg.path_bound  # most stops past the head
     got = jax.jit(jax.vmap(lambda *a: moves.walk(*a, cfg, True)))(*args)
     for i, (t, own_before, scanned, swarm, path, steps) in enumerate(items):
         own, scanned = own_before.copy(), scanned.copy()

@@ -201,8 +201,9 @@ def test_config_rejects_bad_values(key, value, match):
 def tiny_run():
     """A compiled 15x15, 8-env configuration and 6 iterations of it (learning from the 3rd)."""
     cfg = small_config(
-        8, 6, buffer_size=64, learning_starts=16, batch_size=16, features=(4, 8), target_period=3
-    )
+        8, 6, buffer_size=64, learning_starts=16, batch_size=16, features=(4, 8), target_period=3,
+        grad_steps_per_iter=2,  # test_iterations_learn_and_count counts them
+    )  # fmt: skip
     init = jax.jit(dqn.make_init(cfg))
     run = jax.jit(chex.assert_max_traces(dqn.make_run(cfg, 3), n=1))
     s0 = init(jax.random.key(0))
@@ -237,10 +238,9 @@ def test_run_does_not_retrace(tiny_run):
 
 
 def test_train_is_pure_and_vmaps_over_seeds():
-    cfg = dqn.DQNConfig(
-        size=15, num_envs=4, total_steps=4 * 3, buffer_size=16, learning_starts=4, batch_size=4,
-        maze_bank=4, features=(2, 2), grad_steps_per_iter=1,
-    )  # fmt: skip
+    cfg = small_config(
+        4, 3, buffer_size=16, learning_starts=4, batch_size=4, features=(2, 2), grad_steps_per_iter=1
+    )
     train = jax.jit(dqn.make_train(cfg))
     keys = jax.random.split(jax.random.key(7), 2)
     both, metrics = jax.jit(jax.vmap(dqn.make_train(cfg)))(keys)
@@ -272,10 +272,10 @@ def test_short_run_learns_to_avoid_infeasible_actions():
     training MDP falls clearly below the untrained network's."""
     from mars_jax import policies
 
-    cfg = dqn.DQNConfig(
-        size=15, num_envs=32, total_steps=32 * 150, maze_bank=32, buffer_size=4096, learning_starts=256,
-        batch_size=64, grad_steps_per_iter=2, learning_rate=1e-3, target_period=25, features=(4, 8),
-        epsilon_decay_steps=32 * 100, explore_feasible=0.0, max_rounds=60,
+    cfg = small_config(
+        32, 150, buffer_size=4096, learning_starts=256, batch_size=64, grad_steps_per_iter=2,
+        learning_rate=1e-3, target_period=25, features=(4, 8), epsilon_decay_steps=32 * 100,
+        explore_feasible=0.0, max_rounds=60,
     )  # fmt: skip
     init = dqn.make_init(cfg)
     train = dqn.make_train(cfg)

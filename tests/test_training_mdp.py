@@ -304,8 +304,8 @@ def test_paper_mode_trains_as_before():
     """The paper's options (map, no mask, one-step, -10, plain Double DQN) train bit for bit as
     before the options were added: actions, losses and parameters of a tiny run recorded from
     commit 7aa7f50 (the last one without them)."""
-    cfg = dqn.DQNConfig(
-        size=15, num_envs=4, total_steps=4 * 12, maze_bank=4, buffer_size=64, learning_starts=8,
+    cfg = small_config(
+        4, 12, buffer_size=64, learning_starts=8,
         batch_size=8, features=(2, 4), max_rounds=5, gamma=1.0, tau=1.0, target_period=3,
         explore_feasible=0.0, epsilon_start=1.0, epsilon_end=0.0, epsilon_decay_steps=40, learning_rate=1e-3,
     )  # fmt: skip
