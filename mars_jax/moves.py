@@ -69,24 +69,23 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
     """``walk`` over a leading batch axis B (every argument batched)."""
     b, n = path.shape[:2]
     stride = cfg.scan_stride
-    steps = steps[:, None]
+    rows = jnp.arange(b)[:, None]
     # Which scan stops are new is looked up for the path's first ``head`` cells only (every
     # local path fits; a longer global path scans its later stops whether or not they were
     # scanned before, which changes no map and no count): the set-up costs B * head, not
     # B * max_path.
     head = min(n, cfg.path_bound + 1)
     idx = jnp.arange(head)
-    stops = (idx >= 1) & (idx <= steps) & ((idx % stride == 0) | (idx == steps))
+    last = steps[:, None]
+    stops = (idx >= 1) & (idx <= last) & ((idx % stride == 0) | (idx == last))
     first = path[:, :head]
-    seen = scanned[jnp.arange(b)[:, None], first[..., 0], first[..., 1]] != 0
+    seen = scanned[rows, first[..., 0], first[..., 1]] != 0
     todo = stops & ~seen
     rank = jnp.cumsum(todo, axis=1) - 1
-    rows = jnp.arange(b)[:, None]
     order = jnp.zeros((b, head), jnp.int32).at[rows, jnp.where(todo, rank, head)].set(idx, mode="drop")
     in_head = jnp.sum(todo, axis=1, dtype=jnp.int32)
     # Stops past the head: the multiples of the stride from ``tail0`` to the last step, and the
     # last step itself when it is not one.
-    steps = steps[:, 0]
     tail0 = -(-head // stride) * stride
     multiples = jnp.where(steps >= tail0, steps // stride - tail0 // stride + 1, 0)
     in_tail = multiples + ((steps >= head) & (steps % stride != 0))
