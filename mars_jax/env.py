@@ -220,20 +220,24 @@ class SwarmEnv(_Base):
         choice = self._choose(agent, plan, action)
         path, steps, acts = self._route(choice, plan, explored)
         agent = choice.agent
+        # The agent's maps are walked in place in the swarm's stacks (none set back below).
+        a = state.agents
         moved = moves.walk(
-            state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg, cfg.num_agents > 1
+            state.truth, a.map, a.scanned, state.swarm_map, path, steps, cfg, cfg.num_agents > 1, i
         )
         m = state.metrics
         walked = m.steps.at[i].add(steps)
         reward = jnp.where(acts, self.move_reward(moved, steps, walked.max() - m.steps.max()), 0.0)
         agent = agent.replace(
-            map=moved.agent_map,
-            scanned=moved.scanned,
+            map=None,  # walked in place in the stacks
+            scanned=None,
             pos=jnp.where(acts, path[steps], agent.pos),
             last_new=jnp.where(acts, moved.new, agent.last_new),
         )
-        agents = _set(state.agents, i, agent)
-        agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
+        agents = _set(a.replace(map=None, scanned=None), i, agent)
+        agents = agents.replace(
+            map=moves.rendezvous(moved.agent_map, agents.pos, params.comm_range), scanned=moved.scanned
+        )
         one = acts.astype(jnp.int32)
         metrics = Metrics(
             reward=m.reward.at[i].add(reward),

@@ -37,6 +37,7 @@ def walk(
     steps: jax.Array,
     cfg: EnvConfig,
     count_own: bool = False,
+    agent: jax.Array | None = None,
 ) -> Walk:
     """Walk ``path[0..steps]`` scanning along the way (every ``cfg.scan_stride``-th cell and the
     last), merging each scan into the agent's map and the swarm map.
@@ -47,14 +48,24 @@ def walk(
     counts either way, a cheaper set-up). ``count_own`` (static) also
     counts the cells new to the agent's own map (with one agent G_i is U and the two agree).
 
+    With ``agent`` (int32), ``agent_map`` and ``scanned`` are the swarm's stacks [k, L, L] and
+    agent ``agent``'s maps are walked in place in them; the returned ``agent_map`` and
+    ``scanned`` are the stacks (the other agents' maps unchanged). A swarm's turn then writes
+    no copy of the agent's maps back into its stacks.
+
     Under ``jax.vmap`` a batching rule walks the whole batch at once without per-item selects
     of the maps (a vmapped ``while_loop`` would copy every map at every scan): the items are
     sorted by their number of scans, and after each halving of the items still scanning the
     loop goes on over that shorter prefix only, so the batch does not pay its longest walk for
     every item. Scans patch the maps in place; no step touches a whole map.
     """
-    args = (truth, agent_map, scanned, swarm_map, path, jnp.asarray(steps, jnp.int32))
-    return _walk_fn(cfg, count_own)(*args)
+    stacked = agent is not None
+    if not stacked:
+        agent_map, scanned, agent = agent_map[None], scanned[None], 0
+    agent = jnp.asarray(agent, jnp.int32)
+    args = (truth, agent_map, scanned, agent, swarm_map, path, jnp.asarray(steps, jnp.int32))
+    out = _walk_fn(cfg, count_own)(*args)
+    return out if stacked else out._replace(agent_map=out.agent_map[0], scanned=out.scanned[0])
 
 
 @functools.cache
@@ -65,8 +76,11 @@ def _walk_fn(cfg: EnvConfig, count_own: bool):
 MIN_TIER = 8  # the walk's shortest item prefix (``walk``'s batching rule)
 
 
-def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfig, count_own: bool) -> Walk:
-    """``walk`` over a leading batch axis B (every argument batched)."""
+def _walk_batch(
+    truth, agent_map, scanned, agent, swarm_map, path, steps, cfg: EnvConfig, count_own: bool
+) -> Walk:
+    """``walk`` over a leading batch axis B (every argument batched; ``agent_map`` and
+    ``scanned`` are stacks [B, k, L, L] of which agent ``agent`` int32[B] walks)."""
     b, n = path.shape[:2]
     stride = cfg.scan_stride
     rows = jnp.arange(b)[:, None]
@@ -79,7 +93,7 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
     last = steps[:, None]
     stops = (idx >= 1) & (idx <= last) & ((idx % stride == 0) | (idx == last))
     first = path[:, :head]
-    seen = scanned[rows, first[..., 0], first[..., 1]] != 0
+    seen = scanned[rows, agent[:, None], first[..., 0], first[..., 1]] != 0
     todo = stops & ~seen
     rank = jnp.cumsum(todo, axis=1) - 1
     order = jnp.zeros((b, head), jnp.int32).at[rows, jnp.where(todo, rank, head)].set(idx, mode="drop")
@@ -107,26 +121,29 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
             at_step = jnp.where(t < 0, order[who, jnp.minimum(j, head - 1)], past)
             cell = path[who, at_step]  # [m, 2]
             active = j < left
-            at = _patch_at(who, cell, side, swarm_map.shape[1:])
-            # The truth's patches read straight from the batch (``truth[who]`` would copy whole maps).
+            at = _window_at(who, cell, side, swarm_map.shape[1:])
+            mine = jnp.stack([who, agent[who]], 1)  # the agent's maps in the stacks
+            # The truth's windows read straight from the batch (``truth[who]`` would copy whole maps).
             lidar_scan = jax.vmap(lambda local: lidar.scan_of_patch(local, cfg.num_rays, cfg.lidar_range))
-            codes = lidar_scan(_read(truth, at))
+            codes = lidar_scan(_centred(_read(truth, who[:, None], at), at, maps.WALL))
             codes = jnp.where(active[:, None, None], codes, maps.UNKNOWN)  # done: merge nothing
-            before = _read(swarm_map, at)  # off the grid: WALL, never new
+            codes = _windowed(codes, at, maps.UNKNOWN)  # off the grid: dropped
+            before = _read(swarm_map, who[:, None], at)
             fresh = (codes != maps.UNKNOWN) & (before == maps.UNKNOWN)
             new = new.at[who].add(jnp.sum(fresh, axis=(1, 2), dtype=jnp.int32))
             free = fresh & (codes == maps.FREE)
             new_free = new_free.at[who].add(jnp.sum(free, axis=(1, 2), dtype=jnp.int32))
-            # Writing the merged patch (read, then written: the write depends on the read) lets
+            # Writing the merged window (read, then written: the write depends on the read) lets
             # XLA update the maps in place; a scatter-max beside a separate read copied them.
-            swarm_map = _write(swarm_map, at, maps.merge(before, codes))
-            own_before = _read(agent_map, at)
+            swarm_map = _write(swarm_map, who[:, None], at, maps.merge(before, codes))
+            own_before = _read(agent_map, mine, at)
             if count_own:
                 own = (codes != maps.UNKNOWN) & (own_before == maps.UNKNOWN)
                 new_own = new_own.at[who].add(jnp.sum(own, axis=(1, 2), dtype=jnp.int32))
-            agent_map = _write(agent_map, at, maps.merge(own_before, codes))
-            h = scanned.shape[1]  # a row past the grid: dropped (items done scanning)
-            scanned = scanned.at[who, jnp.where(active, cell[:, 0], h), cell[:, 1]].set(1, mode="drop")
+            agent_map = _write(agent_map, mine, at, maps.merge(own_before, codes))
+            h = scanned.shape[2]  # a row past the grid: dropped (items done scanning)
+            row = jnp.where(active, cell[:, 0], h)
+            scanned = scanned.at[who, agent[who], row, cell[:, 1]].set(1, mode="drop")
             return j + 1, agent_map, scanned, swarm_map, new, new_free, new_own
 
         return body
@@ -146,34 +163,66 @@ def _walk_batch(truth, agent_map, scanned, swarm_map, path, steps, cfg: EnvConfi
     return Walk(agent_map, scanned, swarm_map, new, new_free, new_own if count_own else new)
 
 
-class _PatchAt(NamedTuple):
-    """Where a [m, P, P] patch centred on each item's cell lies in the batch's maps."""
+class _Window(NamedTuple):
+    """Where the [P, P] patches centred on the items' cells meet the batch's [B, H, W] maps: each
+    patch's largest window of grid cells (``size`` = min(P, H), min(P, W) cells, clamped inside
+    the grid) and the patch's corner relative to the window's. Read and written as whole
+    windows (one index per item), not cell by cell."""
 
-    item: jax.Array  # int32[m, 1, 1] the maps' batch index
-    rows: jax.Array  # int32[m, P, 1] row, clipped to the grid
-    cols: jax.Array  # int32[m, 1, P] column, clipped
-    inside: jax.Array  # bool[m, P, P] on the grid
-
-
-def _patch_at(who: jax.Array, cells: jax.Array, side: int, shape: tuple[int, int]) -> _PatchAt:
-    h, w = shape
-    offs = jnp.arange(side) - side // 2
-    rows, cols = cells[:, 0, None] + offs, cells[:, 1, None] + offs  # [m, P]
-    inside = ((rows >= 0) & (rows < h))[:, :, None] & ((cols >= 0) & (cols < w))[:, None, :]
-    rows, cols = jnp.clip(rows, 0, h - 1), jnp.clip(cols, 0, w - 1)
-    return _PatchAt(who[:, None, None], rows[:, :, None], cols[:, None, :], inside)
+    top: jax.Array  # int32[m, 2]: the window's top row and left column
+    shift: jax.Array  # int32[m, 2]: the patch's top-left cell minus the window's
+    size: tuple[int, int]  # the window's rows and columns (static)
+    side: int  # P (static)
 
 
-def _read(grids: jax.Array, at: _PatchAt) -> jax.Array:
-    """The patches of ``grids`` int8[B, L, L] at ``at``; off the grid reads WALL."""
-    return jnp.where(at.inside, grids[at.item, at.rows, at.cols], maps.WALL).astype(grids.dtype)
+def _window_at(who: jax.Array, cells: jax.Array, side: int, shape: tuple[int, int]) -> _Window:
+    size = (min(side, shape[0]), min(side, shape[1]))
+    corner = cells - side // 2
+    top = jnp.clip(corner, 0, jnp.array([shape[0] - size[0], shape[1] - size[1]]))
+    return _Window(top, corner - top, size, side)
 
 
-def _write(grids: jax.Array, at: _PatchAt, patch: jax.Array) -> jax.Array:
-    """``grids`` with the patches written at ``at`` (off-grid cells dropped), in place."""
-    h = grids.shape[1]
-    rows = jnp.where(at.inside, at.rows, h)  # h is out of bounds: dropped
-    return grids.at[at.item, rows, at.cols].set(patch, mode="drop")
+def _read(grids: jax.Array, lead: jax.Array, at: _Window) -> jax.Array:
+    """The windows at ``at`` of the maps ``grids[lead]``: ``grids`` [*N, H, W] with n leading
+    axes, ``lead`` int32[m, n] their indices (distinct rows) -> [m, *at.size]."""
+    n = lead.shape[1]
+    dims = jax.lax.GatherDimensionNumbers(
+        offset_dims=(1, 2), collapsed_slice_dims=tuple(range(n)), start_index_map=tuple(range(n + 2))
+    )
+    start = jnp.concatenate([lead, at.top], 1)
+    return jax.lax.gather(grids, start, dims, (1,) * n + at.size, mode=jax.lax.GatherScatterMode.CLIP)
+
+
+def _write(grids: jax.Array, lead: jax.Array, at: _Window, windows: jax.Array) -> jax.Array:
+    """``grids`` with ``windows`` [m, *at.size] written at ``at`` of ``grids[lead]`` (``_read``'s
+    arguments), in place."""
+    n = lead.shape[1]
+    dims = jax.lax.ScatterDimensionNumbers(
+        update_window_dims=(1, 2),
+        inserted_window_dims=tuple(range(n)),
+        scatter_dims_to_operand_dims=tuple(range(n + 2)),
+    )
+    start = jnp.concatenate([lead, at.top], 1)
+    mode = jax.lax.GatherScatterMode.CLIP
+    return jax.lax.scatter(grids, start, windows, dims, unique_indices=True, mode=mode)
+
+
+def _centred(windows: jax.Array, at: _Window, fill: int) -> jax.Array:
+    """The [m, P, P] patches centred on the cells from their windows; off the grid reads ``fill``."""
+    r = at.side // 2  # the shift lies in [-r, size - 1 - r]
+    pad = jnp.pad(windows, ((0, 0), (r, r), (r, r)), constant_values=fill)
+    take = lambda p, d: jax.lax.dynamic_slice(p, (r + d[0], r + d[1]), (at.side, at.side))  # noqa: E731
+    return jax.vmap(take)(pad, at.shift)
+
+
+def _windowed(patches: jax.Array, at: _Window, fill: int) -> jax.Array:
+    """``_centred``'s inverse: the [m, *at.size] windows of [m, P, P] centred patches (window
+    cells the patch does not cover read ``fill``)."""
+    r = at.side // 2
+    lo = tuple(max(0, q - 1 - r) for q in at.size)
+    pad = jnp.pad(patches, ((0, 0), (lo[0], lo[0]), (lo[1], lo[1])), constant_values=fill)
+    take = lambda p, d: jax.lax.dynamic_slice(p, (lo[0] - d[0], lo[1] - d[1]), at.size)  # noqa: E731
+    return jax.vmap(take)(pad, at.shift)
 
 
 def reward(feasible: jax.Array, new_squares: jax.Array, steps: jax.Array, params: EnvParams) -> jax.Array:
@@ -189,18 +238,60 @@ def in_range(pos: jax.Array, comm_range: jax.Array) -> jax.Array:
 
 def rendezvous(agent_maps: jax.Array, pos: jax.Array, comm_range: jax.Array) -> jax.Array:
     """Every pair within range merges maps: agent i gets the union of the maps of all agents
-    within range of it (maps int8[k, L, L] as they were before this exchange)."""
-    k = agent_maps.shape[0]
-    if k == 1:  # one agent: nothing to exchange
+    within range of it (maps int8[k, L, L] as they were before this exchange).
+
+    Under ``jax.vmap`` a batching rule exchanges only in the envs where two agents are in range
+    (a few in a hundred at 200x200, a quarter at 100x100), ``RENDEZVOUS_CHUNK``-th of the batch
+    at a time, gathered from and written back into the batch's stack in place; the other envs'
+    maps are not touched (a select over the whole batch rewrote every map of every agent at
+    every turn).
+    """
+    if agent_maps.shape[0] == 1:  # one agent: nothing to exchange
         return agent_maps
-    near = in_range(pos, comm_range)
-    # One select and max per pair (k is static): a max over a broadcast [k, k, L, L] select ran
-    # 12x slower on XLA's CPU backend (a probe on [512, 5, 100, 100] maps: 47 against 3.7 ms).
-    merged = []
-    for i in range(k):
-        union = jnp.where(near[i, i], agent_maps[i], maps.UNKNOWN)
-        for j in range(k):
-            if j != i:
-                union = jnp.maximum(union, jnp.where(near[i, j], agent_maps[j], maps.UNKNOWN))
-        merged.append(union)
-    return jnp.stack(merged)
+    return _rendezvous(agent_maps, pos, comm_range)
+
+
+RENDEZVOUS_CHUNK = 8  # the batching rule exchanges in batch // 8 envs at a time (at least 1)
+
+
+def _exchange(agent_maps: jax.Array, near: jax.Array) -> jax.Array:
+    """One env's exchange: agent i's map is the union of the maps of the agents ``near`` it."""
+    k = agent_maps.shape[0]
+    # A chain of k selects and maxes, each over the whole [k, L, L] result (agent l's map
+    # broadcast to the agents near it): no [k, k, L, L] intermediate and no concatenation of
+    # per-agent unions, so XLA on CPU fuses it into one vectorised loop.
+    union = jnp.where(near[:, 0, None, None], agent_maps[0], maps.UNKNOWN)
+    for j in range(1, k):
+        union = jnp.maximum(union, jnp.where(near[:, j, None, None], agent_maps[j], maps.UNKNOWN))
+    return union
+
+
+@jax.custom_batching.custom_vmap
+def _rendezvous(agent_maps: jax.Array, pos: jax.Array, comm_range: jax.Array) -> jax.Array:
+    return _exchange(agent_maps, in_range(pos, comm_range))
+
+
+@_rendezvous.def_vmap
+def _rendezvous_rule(axis_size, in_batched, agent_maps, pos, comm_range):
+    def full(x, batched):
+        return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+
+    agent_maps, pos, comm_range = (full(x, b) for x, b in zip((agent_maps, pos, comm_range), in_batched))
+    k = agent_maps.shape[1]
+    near = jax.vmap(in_range)(pos, comm_range)  # [B, k, k]
+    meets = jnp.any(near & ~jnp.eye(k, dtype=bool), axis=(1, 2))
+    count = jnp.sum(meets, dtype=jnp.int32)
+    chunk = max(1, axis_size // RENDEZVOUS_CHUNK)
+    # The meeting envs first; the slots past them name env B, out of bounds (reads clipped,
+    # writes dropped).
+    order = jnp.nonzero(meets, size=axis_size + chunk, fill_value=axis_size)[0].astype(jnp.int32)
+
+    def body(s):
+        done, stacks = s
+        envs = jax.lax.dynamic_slice(order, (done,), (chunk,))
+        read = jnp.minimum(envs, axis_size - 1)
+        merged = jax.vmap(_exchange)(stacks[read], near[read])
+        return done + chunk, stacks.at[envs].set(merged, mode="drop")
+
+    _, out = jax.lax.while_loop(lambda s: s[0] < count, body, (jnp.int32(0), agent_maps))
+    return out, True

@@ -152,21 +152,94 @@ def test_walk_past_the_looked_up_head_equals_the_reference(stride):
         assert int(got.new_own[i]) == int(((own != maps.UNKNOWN) & (own_before == maps.UNKNOWN)).sum())
 
 
-def test_rendezvous_equals_the_pairwise_union():
+@pytest.mark.parametrize("n, far", [(16, False), (40, False), (3, False), (16, True)], ids=str)
+def test_rendezvous_equals_the_pairwise_union(n, far):
     """Each agent's map after the exchange is the union (max) of the maps of the agents within
-    range of it, taken before the exchange (a plain double loop), batched over envs."""
-    rng = np.random.default_rng(0)
-    n, k, size = 16, 5, 15
+    range of it, taken before the exchange (a plain double loop), batched over envs (the
+    batching rule's chunks of batch // 8 envs: several, one, a partial one; none when no env
+    meets) and unbatched."""
+    rng = np.random.default_rng(n)
+    k, size = 5, 15
     agent_maps = rng.integers(0, 3, (n, k, size, size)).astype(np.int8)
     pos = rng.integers(0, size, (n, k, 2)).astype(np.int32)
-    pos[:4, 1] = pos[:4, 0] + np.array([3, 4])  # exactly 5 cells apart: in range
-    pos[4:8, 1] = pos[4:8, 0] + np.array([3, 5])  # sqrt(34) > 5: not
+    if far:  # every pair at least 6 apart: no env exchanges
+        pos = np.broadcast_to(
+            np.array([[0, 0], [0, 7], [7, 0], [7, 7], [14, 14]], np.int32), (n, k, 2)
+        ).copy()
+    else:
+        pos[: n // 4, 1] = pos[: n // 4, 0] + np.array([3, 4])  # exactly 5 cells apart: in range
+        pos[n // 4 : n // 2, 1] = pos[n // 4 : n // 2, 0] + np.array([3, 5])  # sqrt(34) > 5: not
     got = np.asarray(jax.jit(jax.vmap(moves.rendezvous, in_axes=(0, 0, None)))(agent_maps, pos, 5.0))
+    meets = 0
     for e in range(n):
         for i in range(k):
             want = np.full((size, size), maps.UNKNOWN, np.int8)
             for j in range(k):
                 if np.sum((pos[e, i] - pos[e, j]) ** 2) <= 25:
                     want = np.maximum(want, agent_maps[e, j])
+                    meets += j != i
             np.testing.assert_array_equal(got[e, i], want, err_msg=f"env {e}, agent {i}")
-    assert (got[:4, 0] >= np.maximum(agent_maps[:4, 0], agent_maps[:4, 1])).all()  # the pair 5 apart met
+    assert (meets == 0) == far
+    if not far and n // 4:  # the pairs 5 apart met
+        assert (got[: n // 4, 0] >= np.maximum(agent_maps[: n // 4, 0], agent_maps[: n // 4, 1])).all()
+    one = jax.jit(moves.rendezvous)(agent_maps[0], pos[0], 5.0)
+    np.testing.assert_array_equal(np.asarray(one), got[0])
+
+
+@pytest.mark.parametrize("size", [8, 15, 21, 31])
+def test_patch_windows_read_and_write_as_a_crop(size):
+    """The walk's windows (``moves._read`` / ``_centred`` / ``_windowed`` / ``_write``) on grids
+    smaller than, as large as and larger than the LiDAR patch, at cells on every border: the
+    centred patch equals ``lidar.patch`` (WALL off the grid), and writing a patch back through
+    its window changes exactly the patch's cells on the grid (off-grid cells dropped)."""
+    from mars_jax import lidar
+
+    rng = np.random.default_rng(size)
+    n = 24
+    grids = rng.integers(0, 3, (n, size, size)).astype(np.int8)
+    cells = rng.integers(0, size, (n, 2)).astype(np.int32)
+    cells[:4] = [[0, 0], [size - 1, size - 1], [0, size - 1], [size // 2, size // 2]]
+    who = rng.permutation(n)[: n - 4].astype(np.int32)  # distinct items, not in order
+    r = lidar.ray_table().radius
+    at = moves._window_at(jnp.asarray(who), jnp.asarray(cells[: n - 4]), 2 * r + 1, (size, size))
+    lead = jnp.asarray(who)[:, None]
+    patches = np.asarray(moves._centred(moves._read(jnp.asarray(grids), lead, at), at, maps.WALL))
+    patches_new = rng.integers(3, 6, patches.shape).astype(np.int8)  # codes no grid holds
+    windows = moves._windowed(jnp.asarray(patches_new), at, -1)
+    old = moves._read(jnp.asarray(grids), lead, at)
+    written = np.asarray(moves._write(jnp.asarray(grids), lead, at, jnp.where(windows < 0, old, windows)))
+    want = grids.copy()
+    for m, (item, cell) in enumerate(zip(who, cells[: n - 4])):
+        crop = np.asarray(lidar.patch(jnp.asarray(grids[item]), jnp.asarray(cell), r))
+        np.testing.assert_array_equal(patches[m], crop, err_msg=f"patch {m}")
+        for a in range(2 * r + 1):
+            for b in range(2 * r + 1):
+                y, x = cell[0] - r + a, cell[1] - r + b
+                if 0 <= y < size and 0 <= x < size:
+                    want[item, y, x] = patches_new[m, a, b]
+    np.testing.assert_array_equal(written, want)
+
+
+def test_walk_in_a_stack_equals_the_walk_of_its_agent(mid_exploration):
+    """``moves.walk(..., agent=i)`` on the swarm's stacks walks agent i's maps exactly as the
+    plain walk does on them and leaves the other agents' maps as they were."""
+    env, states, plans = mid_exploration
+    truth, own, scanned, swarm, path, steps = walk_inputs(env, states, plans, np.random.default_rng(2))
+    k = 3
+    stack = jnp.stack([jnp.roll(own, j, axis=0) for j in range(k)], 1)  # [B, k, L, L]
+    scanned_stack = jnp.stack([jnp.roll(scanned, j, axis=0) for j in range(k)], 1)
+    agent = jnp.arange(B, dtype=jnp.int32) % k
+    cfg = env.cfg
+    stacked = jax.jit(jax.vmap(lambda t, m, s, i, u, p, n: moves.walk(t, m, s, u, p, n, cfg, True, i)))
+    got = stacked(truth, stack, scanned_stack, agent, swarm, path, steps)
+    mine = lambda x: x[jnp.arange(B), agent]  # noqa: E731
+    plain = jax.jit(jax.vmap(lambda *a: moves.walk(*a, cfg, True)))
+    want = plain(truth, mine(stack), mine(scanned_stack), swarm, path, steps)
+    np.testing.assert_array_equal(np.asarray(mine(got.agent_map)), np.asarray(want.agent_map))
+    np.testing.assert_array_equal(np.asarray(mine(got.scanned)), np.asarray(want.scanned))
+    for name in ("swarm_map", "new", "new_free", "new_own"):
+        np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)), name)
+    others = np.arange(k)[None, :] != np.asarray(agent)[:, None]
+    np.testing.assert_array_equal(np.asarray(got.agent_map)[others], np.asarray(stack)[others])
+    np.testing.assert_array_equal(np.asarray(got.scanned)[others], np.asarray(scanned_stack)[others])
+    assert int(jnp.sum(want.new_own)) > 0  # the walks found something
