@@ -40,8 +40,12 @@ def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
     field = distances(grid == maps.FREE, pos, box, cfg.path_bound)
     off = (box - w) // 2
     dist = field[off : off + w, off : off + w]
-    front = maps.frontier(maps.crop(grid, pos, w + 2, maps.WALL))[1:-1, 1:-1]  # the window's
-    reach = dist >= 0
+    reach = dist >= 0  # reachable cells are FREE
+    # Where reachable, the window's frontier is its cells with an UNKNOWN 4-neighbour (off the
+    # grid is not UNKNOWN): from a bool crop with a one-cell border (XLA gathers a bool crop
+    # about 3x faster than an int8 one with a WALL fill).
+    unknown = jnp.pad(maps.crop(grid == maps.UNKNOWN, pos, w + 2, False), 1)
+    front = (unknown[:-2, 1:-1] | unknown[2:, 1:-1] | unknown[1:-1, :-2] | unknown[1:-1, 2:])[1:-1, 1:-1]
     big = jnp.int32(jnp.iinfo(jnp.int32).max)
     cell_id = jnp.arange(w * w, dtype=jnp.int32).reshape(w, w)
     key_front = jnp.where(reach & front, dist * (w * w) + cell_id, big)
