@@ -20,8 +20,10 @@ from mars_jax.types import EnvConfig, EnvParams
 class Walk(NamedTuple):
     """What a walk leaves behind (``walk``)."""
 
-    agent_map: jax.Array  # int8[L, L] the agent's map G_i after the walk's scans
-    scanned: jax.Array  # uint8[L, L] cells it has scanned from (1)
+    agent_map: (
+        jax.Array
+    )  # int8[L, L] the agent's map G_i after the walk's scans ([k, L, L] stack with ``agent``)
+    scanned: jax.Array  # uint8[L, L] cells it has scanned from (1) ([k, L, L] stack with ``agent``)
     swarm_map: jax.Array  # int8[L, L] the swarm map U
     new: jax.Array  # int32 cells that became known in U (Eq. 1's new squares, SPEC's reading)
     new_free: jax.Array  # int32 how many of them are FREE (U's coverage count)
@@ -121,7 +123,7 @@ def _walk_batch(
             at_step = jnp.where(t < 0, order[who, jnp.minimum(j, head - 1)], past)
             cell = path[who, at_step]  # [m, 2]
             active = j < left
-            at = _window_at(who, cell, side, swarm_map.shape[1:])
+            at = _window_at(cell, side, swarm_map.shape[1:])
             mine = jnp.stack([who, agent[who]], 1)  # the agent's maps in the stacks
             # The truth's windows read straight from the batch (``truth[who]`` would copy whole maps).
             lidar_scan = jax.vmap(lambda local: lidar.scan_of_patch(local, cfg.num_rays, cfg.lidar_range))
@@ -164,10 +166,10 @@ def _walk_batch(
 
 
 class _Window(NamedTuple):
-    """Where the [P, P] patches centred on the items' cells meet the batch's [B, H, W] maps: each
-    patch's largest window of grid cells (``size`` = min(P, H), min(P, W) cells, clamped inside
-    the grid) and the patch's corner relative to the window's. Read and written as whole
-    windows (one index per item), not cell by cell."""
+    """Where the [P, P] patches centred on the items' cells (on the grid) meet the batch's maps
+    ([B, H, W], or [B, k, H, W] stacks): each patch's largest window of grid cells (``size`` =
+    min(P, H), min(P, W) cells, clamped inside the grid) and the patch's corner relative to the
+    window's. Read and written as whole windows (one index per item), not cell by cell."""
 
     top: jax.Array  # int32[m, 2]: the window's top row and left column
     shift: jax.Array  # int32[m, 2]: the patch's top-left cell minus the window's
@@ -175,7 +177,7 @@ class _Window(NamedTuple):
     side: int  # P (static)
 
 
-def _window_at(who: jax.Array, cells: jax.Array, side: int, shape: tuple[int, int]) -> _Window:
+def _window_at(cells: jax.Array, side: int, shape: tuple[int, int]) -> _Window:
     size = (min(side, shape[0]), min(side, shape[1]))
     corner = cells - side // 2
     top = jnp.clip(corner, 0, jnp.array([shape[0] - size[0], shape[1] - size[1]]))
@@ -184,7 +186,8 @@ def _window_at(who: jax.Array, cells: jax.Array, side: int, shape: tuple[int, in
 
 def _read(grids: jax.Array, lead: jax.Array, at: _Window) -> jax.Array:
     """The windows at ``at`` of the maps ``grids[lead]``: ``grids`` [*N, H, W] with n leading
-    axes, ``lead`` int32[m, n] their indices (distinct rows) -> [m, *at.size]."""
+    axes, ``lead`` int32[m, n] their indices (in range: out-of-range ones are clipped) ->
+    [m, *at.size]."""
     n = lead.shape[1]
     dims = jax.lax.GatherDimensionNumbers(
         offset_dims=(1, 2), collapsed_slice_dims=tuple(range(n)), start_index_map=tuple(range(n + 2))
@@ -195,7 +198,7 @@ def _read(grids: jax.Array, lead: jax.Array, at: _Window) -> jax.Array:
 
 def _write(grids: jax.Array, lead: jax.Array, at: _Window, windows: jax.Array) -> jax.Array:
     """``grids`` with ``windows`` [m, *at.size] written at ``at`` of ``grids[lead]`` (``_read``'s
-    arguments), in place."""
+    arguments; the rows of ``lead`` distinct), in place."""
     n = lead.shape[1]
     dims = jax.lax.ScatterDimensionNumbers(
         update_window_dims=(1, 2),
@@ -241,23 +244,24 @@ def rendezvous(agent_maps: jax.Array, pos: jax.Array, comm_range: jax.Array) -> 
     within range of it (maps int8[k, L, L] as they were before this exchange).
 
     Under ``jax.vmap`` a batching rule exchanges only in the envs where two agents are in range
-    (a few in a hundred at 200x200, a quarter at 100x100), ``RENDEZVOUS_CHUNK``-th of the batch
+    (a few in a hundred at 200x200, a quarter at 100x100), batch // ``RENDEZVOUS_FRACTION`` envs
     at a time, gathered from and written back into the batch's stack in place; the other envs'
     maps are not touched (a select over the whole batch rewrote every map of every agent at
-    every turn).
+    every turn). An agent is in its own range (``in_range``), so an env where none meets keeps
+    its maps.
     """
     if agent_maps.shape[0] == 1:  # one agent: nothing to exchange
         return agent_maps
     return _rendezvous(agent_maps, pos, comm_range)
 
 
-RENDEZVOUS_CHUNK = 8  # the batching rule exchanges in batch // 8 envs at a time (at least 1)
+RENDEZVOUS_FRACTION = 8  # the batching rule exchanges in batch // 8 envs at a time (at least 1)
 
 
 def _exchange(agent_maps: jax.Array, near: jax.Array) -> jax.Array:
     """One env's exchange: agent i's map is the union of the maps of the agents ``near`` it."""
     k = agent_maps.shape[0]
-    # A chain of k selects and maxes, each over the whole [k, L, L] result (agent l's map
+    # A chain of k selects and maxes, each over the whole [k, L, L] result (agent j's map
     # broadcast to the agents near it): no [k, k, L, L] intermediate and no concatenation of
     # per-agent unions, so XLA on CPU fuses it into one vectorised loop.
     union = jnp.where(near[:, 0, None, None], agent_maps[0], maps.UNKNOWN)
@@ -281,7 +285,7 @@ def _rendezvous_rule(axis_size, in_batched, agent_maps, pos, comm_range):
     near = jax.vmap(in_range)(pos, comm_range)  # [B, k, k]
     meets = jnp.any(near & ~jnp.eye(k, dtype=bool), axis=(1, 2))
     count = jnp.sum(meets, dtype=jnp.int32)
-    chunk = max(1, axis_size // RENDEZVOUS_CHUNK)
+    chunk = max(1, axis_size // RENDEZVOUS_FRACTION)
     # The meeting envs first; the slots past them name env B, out of bounds (reads clipped,
     # writes dropped).
     order = jnp.nonzero(meets, size=axis_size + chunk, fill_value=axis_size)[0].astype(jnp.int32)

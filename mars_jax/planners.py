@@ -43,7 +43,9 @@ def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
     reach = dist >= 0  # reachable cells are FREE
     # Where reachable, the window's frontier is its cells with an UNKNOWN 4-neighbour (off the
     # grid is not UNKNOWN): from a bool crop with a one-cell border (XLA gathers a bool crop
-    # about 3x faster than an int8 one with a WALL fill).
+    # about 3x faster than an int8 one with a WALL fill). The pad looks redundant but is
+    # deliberate: with plain slices of the crop XLA built [47, 47, 3] index arrays and fused the
+    # gather into each reader (the local plan twice as slow; docs/benchmarks.md).
     unknown = jnp.pad(maps.crop(grid == maps.UNKNOWN, pos, w + 2, False), 1)
     front = (unknown[:-2, 1:-1] | unknown[2:, 1:-1] | unknown[1:-1, :-2] | unknown[1:-1, 2:])[1:-1, 1:-1]
     big = jnp.int32(jnp.iinfo(jnp.int32).max)

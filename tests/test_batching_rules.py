@@ -152,38 +152,72 @@ def test_walk_past_the_looked_up_head_equals_the_reference(stride):
         assert int(got.new_own[i]) == int(((own != maps.UNKNOWN) & (own_before == maps.UNKNOWN)).sum())
 
 
-@pytest.mark.parametrize("n, far", [(16, False), (40, False), (3, False), (16, True)], ids=str)
-def test_rendezvous_equals_the_pairwise_union(n, far):
+FAR = np.array([[0, 0], [0, 7], [7, 0], [7, 7], [14, 14]], np.int32)  # every pair >= 7 apart
+
+
+def pairwise_union(agent_maps, pos, comm_range):
+    """The rendez-vous by a plain double loop: [n, k, L, L] maps after, and the pairs that met."""
+    out, met = np.empty_like(agent_maps), 0
+    for e in range(agent_maps.shape[0]):
+        for i in range(agent_maps.shape[1]):
+            out[e, i] = maps.UNKNOWN
+            for j in range(agent_maps.shape[1]):
+                if np.sum((pos[e, i] - pos[e, j]) ** 2) <= comm_range[e] ** 2:
+                    out[e, i] = np.maximum(out[e, i], agent_maps[e, j])
+                    met += j != i
+    return out, met
+
+
+@pytest.mark.parametrize("n, meeting", [(16, 16), (40, 40), (3, 3), (40, 13), (16, 0)], ids=str)
+def test_rendezvous_equals_the_pairwise_union(n, meeting):
     """Each agent's map after the exchange is the union (max) of the maps of the agents within
     range of it, taken before the exchange (a plain double loop), batched over envs (the
-    batching rule's chunks of batch // 8 envs: several, one, a partial one; none when no env
-    meets) and unbatched."""
-    rng = np.random.default_rng(n)
+    batching rule's chunks of batch // 8 envs: several, one, a partial last one; none when no
+    env meets) and unbatched. The first ``meeting`` envs have random positions, the others
+    keep their agents apart."""
+    rng = np.random.default_rng(n + meeting)
     k, size = 5, 15
     agent_maps = rng.integers(0, 3, (n, k, size, size)).astype(np.int8)
-    pos = rng.integers(0, size, (n, k, 2)).astype(np.int32)
-    if far:  # every pair at least 6 apart: no env exchanges
-        pos = np.broadcast_to(
-            np.array([[0, 0], [0, 7], [7, 0], [7, 7], [14, 14]], np.int32), (n, k, 2)
-        ).copy()
-    else:
-        pos[: n // 4, 1] = pos[: n // 4, 0] + np.array([3, 4])  # exactly 5 cells apart: in range
-        pos[n // 4 : n // 2, 1] = pos[n // 4 : n // 2, 0] + np.array([3, 5])  # sqrt(34) > 5: not
+    pos = np.broadcast_to(FAR, (n, k, 2)).copy()
+    pos[:meeting] = rng.integers(0, size, (meeting, k, 2))
+    pos[: meeting // 4, 1] = pos[: meeting // 4, 0] + np.array([3, 4])  # exactly 5 apart: in range
+    pos[meeting // 4 : meeting // 2, 1] = pos[meeting // 4 : meeting // 2, 0] + np.array([3, 5])  # not
     got = np.asarray(jax.jit(jax.vmap(moves.rendezvous, in_axes=(0, 0, None)))(agent_maps, pos, 5.0))
-    meets = 0
+    want, met = pairwise_union(agent_maps, pos, np.full(n, 5.0))
     for e in range(n):
-        for i in range(k):
-            want = np.full((size, size), maps.UNKNOWN, np.int8)
-            for j in range(k):
-                if np.sum((pos[e, i] - pos[e, j]) ** 2) <= 25:
-                    want = np.maximum(want, agent_maps[e, j])
-                    meets += j != i
-            np.testing.assert_array_equal(got[e, i], want, err_msg=f"env {e}, agent {i}")
-    assert (meets == 0) == far
-    if not far and n // 4:  # the pairs 5 apart met
-        assert (got[: n // 4, 0] >= np.maximum(agent_maps[: n // 4, 0], agent_maps[: n // 4, 1])).all()
+        np.testing.assert_array_equal(got[e], want[e], err_msg=f"env {e}")
+    assert (met == 0) == (meeting == 0)
+    envs_met = int(
+        sum((pairwise_union(agent_maps[e : e + 1], pos[e : e + 1], [5.0])[1] > 0) for e in range(n))
+    )
+    if (n, meeting) == (40, 13):  # 5 envs a chunk: the last chunk is partial
+        assert envs_met % max(1, n // moves.RENDEZVOUS_FRACTION) != 0
+    if meeting // 4:  # the pairs 5 apart met
+        m = meeting // 4
+        assert (got[:m, 0] >= np.maximum(agent_maps[:m, 0], agent_maps[:m, 1])).all()
     one = jax.jit(moves.rendezvous)(agent_maps[0], pos[0], 5.0)
     np.testing.assert_array_equal(np.asarray(one), got[0])
+
+
+@pytest.mark.parametrize("in_axes", [(0, 0, 0), (None, 0, 0), (0, None, 0)], ids=str)
+def test_rendezvous_batching_rule_takes_any_batched_arguments(in_axes):
+    """The rule broadcasts what is not batched: per-env ranges, one map stack for every env,
+    one set of positions for every env; and a vmap of a vmap (two batch axes) gives the same."""
+    rng = np.random.default_rng(7)
+    n, k, size = 12, 5, 15
+    agent_maps = rng.integers(0, 3, (n, k, size, size)).astype(np.int8)
+    pos = rng.integers(0, size, (n, k, 2)).astype(np.int32)
+    ranges = rng.choice([0.5, 4.0, 20.0], n).astype(np.float32)
+    args = [agent_maps, pos, ranges]
+    args = [x if ax == 0 else x[0] for x, ax in zip(args, in_axes)]
+    got = np.asarray(jax.jit(jax.vmap(moves.rendezvous, in_axes=in_axes))(*args))
+    full = [x if ax == 0 else np.broadcast_to(x, (n, *x.shape)) for x, ax in zip(args, in_axes)]
+    want, met = pairwise_union(*full)
+    np.testing.assert_array_equal(got, want)
+    assert met > 0
+    nested = jax.jit(jax.vmap(jax.vmap(moves.rendezvous, in_axes=in_axes), in_axes=in_axes))
+    twice = [x.reshape(3, 4, *x.shape[1:]) if ax == 0 else x for x, ax in zip(args, in_axes)]
+    np.testing.assert_array_equal(np.asarray(nested(*twice)).reshape(want.shape), want)
 
 
 @pytest.mark.parametrize("size", [8, 15, 21, 31])
@@ -201,7 +235,7 @@ def test_patch_windows_read_and_write_as_a_crop(size):
     cells[:4] = [[0, 0], [size - 1, size - 1], [0, size - 1], [size // 2, size // 2]]
     who = rng.permutation(n)[: n - 4].astype(np.int32)  # distinct items, not in order
     r = lidar.ray_table().radius
-    at = moves._window_at(jnp.asarray(who), jnp.asarray(cells[: n - 4]), 2 * r + 1, (size, size))
+    at = moves._window_at(jnp.asarray(cells[: n - 4]), 2 * r + 1, (size, size))
     lead = jnp.asarray(who)[:, None]
     patches = np.asarray(moves._centred(moves._read(jnp.asarray(grids), lead, at), at, maps.WALL))
     patches_new = rng.integers(3, 6, patches.shape).astype(np.int8)  # codes no grid holds
