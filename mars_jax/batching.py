@@ -18,6 +18,16 @@ import jax.numpy as jnp
 COMPACT_FRACTION = 8  # the gathered branch holds batch // 8 items (at least 1)
 
 
+def broadcast_unbatched(axis_size: int, in_batched, *args: Any) -> list[Any]:
+    """For a batching rule: ``args`` (pytrees) with their unbatched leaves (``in_batched`` False,
+    as JAX hands them to the rule) broadcast to a leading axis of ``axis_size``."""
+
+    def full(x, batched):
+        return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
+
+    return [jax.tree_util.tree_map(full, a, b) for a, b in zip(args, in_batched)]
+
+
 def whole_batch(core: Callable[..., Any]) -> Callable[..., Any]:
     """Wrap ``core`` (array arguments with a leading batch axis -> a pytree of arrays with one)
     as a per-item function whose ``jax.vmap`` calls ``core`` once on the whole batch (unbatched
@@ -29,8 +39,7 @@ def whole_batch(core: Callable[..., Any]) -> Callable[..., Any]:
 
     @single.def_vmap
     def _rule(axis_size, in_batched, *args):
-        args = [a if b else jnp.broadcast_to(a, (axis_size, *a.shape)) for a, b in zip(args, in_batched)]
-        out = core(*args)
+        out = core(*broadcast_unbatched(axis_size, in_batched, *args))
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return single
@@ -50,11 +59,7 @@ def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: 
 
     @single.def_vmap
     def _rule(axis_size, in_batched, need, fallback, *args):
-        def full(x, batched):
-            return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
-
-        need = full(need, in_batched[0])
-        fallback = jax.tree_util.tree_map(full, fallback, in_batched[1])
+        need, fallback = broadcast_unbatched(axis_size, in_batched[:2], need, fallback)
         leaves, treedef = jax.tree_util.tree_flatten(tuple(args))
         batched = jax.tree_util.tree_leaves(tuple(in_batched[2:]))
         cap = max(1, axis_size // COMPACT_FRACTION)

@@ -20,10 +20,9 @@ from mars_jax.types import EnvConfig, EnvParams
 class Walk(NamedTuple):
     """What a walk leaves behind (``walk``)."""
 
-    agent_map: (
-        jax.Array
-    )  # int8[L, L] the agent's map G_i after the walk's scans ([k, L, L] stack with ``agent``)
-    scanned: jax.Array  # uint8[L, L] cells it has scanned from (1) ([k, L, L] stack with ``agent``)
+    # With ``walk(..., agent=i)``, agent_map and scanned are the swarm's [k, L, L] stacks.
+    agent_map: jax.Array  # int8[L, L] the agent's map G_i after the walk's scans
+    scanned: jax.Array  # uint8[L, L] cells it has scanned from (1)
     swarm_map: jax.Array  # int8[L, L] the swarm map U
     new: jax.Array  # int32 cells that became known in U (Eq. 1's new squares, SPEC's reading)
     new_free: jax.Array  # int32 how many of them are FREE (U's coverage count)
@@ -277,10 +276,9 @@ def _rendezvous(agent_maps: jax.Array, pos: jax.Array, comm_range: jax.Array) ->
 
 @_rendezvous.def_vmap
 def _rendezvous_rule(axis_size, in_batched, agent_maps, pos, comm_range):
-    def full(x, batched):
-        return x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x)))
-
-    agent_maps, pos, comm_range = (full(x, b) for x, b in zip((agent_maps, pos, comm_range), in_batched))
+    agent_maps, pos, comm_range = batching.broadcast_unbatched(
+        axis_size, in_batched, agent_maps, pos, comm_range
+    )
     k = agent_maps.shape[1]
     near = jax.vmap(in_range)(pos, comm_range)  # [B, k, k]
     meets = jnp.any(near & ~jnp.eye(k, dtype=bool), axis=(1, 2))
