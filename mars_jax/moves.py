@@ -197,16 +197,23 @@ def _read(grids: jax.Array, lead: jax.Array, at: _Window) -> jax.Array:
 
 def _write(grids: jax.Array, lead: jax.Array, at: _Window, windows: jax.Array) -> jax.Array:
     """``grids`` with ``windows`` [m, *at.size] written at ``at`` of ``grids[lead]`` (``_read``'s
-    arguments; the rows of ``lead`` distinct), in place."""
-    n = lead.shape[1]
+    arguments; the rows of ``lead`` distinct), in place.
+
+    Written one window row at a time (one index per row, a scatter of [m * rows, columns]):
+    XLA's CPU scatter of whole 2-D windows cost about three times as much here.
+    """
+    m, n = lead.shape
+    rows, cols = at.size
     dims = jax.lax.ScatterDimensionNumbers(
-        update_window_dims=(1, 2),
-        inserted_window_dims=tuple(range(n)),
+        update_window_dims=(1,),
+        inserted_window_dims=tuple(range(n + 1)),
         scatter_dims_to_operand_dims=tuple(range(n + 2)),
     )
-    start = jnp.concatenate([lead, at.top], 1)
+    offset = jnp.zeros((rows, n + 2), jnp.int32).at[:, n].set(jnp.arange(rows, dtype=jnp.int32))
+    start = (jnp.concatenate([lead, at.top], 1)[:, None, :] + offset).reshape(m * rows, n + 2)
     mode = jax.lax.GatherScatterMode.CLIP
-    return jax.lax.scatter(grids, start, windows, dims, unique_indices=True, mode=mode)
+    updates = windows.reshape(m * rows, cols)
+    return jax.lax.scatter(grids, start, updates, dims, unique_indices=True, mode=mode)
 
 
 def _centred(windows: jax.Array, at: _Window, fill: int) -> jax.Array:
