@@ -102,6 +102,30 @@ def patch(truth: jax.Array, pos: jax.Array, radius: int) -> jax.Array:
     return crop(truth, pos, 2 * radius + 1, WALL)
 
 
+def _occurrence_groups(table: RayTable) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """The patch cells grouped by how many ray entries they have (1, 2, 4, 8, ... at most),
+    each group with its entries trimmed to its width; cells no ray reaches form no group.
+
+    Returns ([(cells int32[n], entries int32[n, width]), ...], position int32[P*P]): cell c's
+    result is entry ``position[c]`` of the groups' results concatenated, followed by one False.
+    Most cells have one or two entries and a few beside the agent sixteen, so a scan gathers
+    about 850 entries instead of P*P times the widest count (7,056 with the defaults).
+    """
+    pad = table.cell.size
+    counts = np.sum(table.occurrences != pad, axis=1)
+    groups, place, done = [], np.full(counts.shape, -1, np.int64), 0
+    width, lo = 1, 1
+    while lo <= counts.max(initial=0):
+        cells = np.flatnonzero((counts >= lo) & (counts <= width)).astype(np.int32)
+        if cells.size:
+            groups.append((cells, table.occurrences[cells, :width]))
+            place[cells] = done + np.arange(cells.size)
+            done += cells.size
+        lo, width = width + 1, 2 * width
+    place[place < 0] = done  # the trailing False
+    return groups, place.astype(np.int32)
+
+
 def _seen(local: jax.Array, table: RayTable) -> jax.Array:
     """Which patch cells the rays reach: local int8[P*P, *batch] -> bool[P*P, *batch].
 
@@ -116,7 +140,10 @@ def _seen(local: jax.Array, table: RayTable) -> jax.Array:
         blocked = blocked | wall[:, m]
     visible = jnp.stack(visible, axis=1).reshape(-1, *wall.shape[2:])
     visible = jnp.concatenate([visible, jnp.zeros((1, *wall.shape[2:]), bool)])
-    return jnp.any(visible[table.occurrences], axis=1)
+    groups, place = _occurrence_groups(table)
+    parts = [jnp.any(visible[entries], axis=1) for _, entries in groups]
+    parts.append(jnp.zeros((1, *wall.shape[2:]), bool))
+    return jnp.concatenate(parts)[place]
 
 
 @functools.cache

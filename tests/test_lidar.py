@@ -134,6 +134,36 @@ def test_batched_scans_equal_single_scans(mazes):
         np.testing.assert_array_equal(out, np.asarray(scan(grid, jnp.asarray(pos))))
 
 
+@pytest.mark.parametrize(("num_rays", "max_range"), [(7, 3), (16, 6.5), (33, 14)])
+def test_other_ray_settings_match_the_reference(mazes, num_rays, max_range):
+    # The occurrence groups (cells by entry count) differ per setting: each must reassemble
+    # the patch in cell order, single and batched.
+    grid = jnp.asarray(mazes(31, count=1, loop_fraction=0.3)[0])
+    cells = jax.vmap(maze.sample_free_cell, in_axes=(0, None))(jax.random.split(jax.random.key(5), 12), grid)
+    one = jax.jit(lambda g, p: lidar.scan(g, p, num_rays, max_range))
+    batch = np.asarray(jax.jit(jax.vmap(one, in_axes=(None, 0)))(grid, cells))
+    for pos, out in zip(np.asarray(cells), batch):
+        want = reference.lidar_scan(np.asarray(grid), pos, num_rays, max_range)
+        np.testing.assert_array_equal(out, want)
+        np.testing.assert_array_equal(np.asarray(one(grid, jnp.asarray(pos))), want)
+
+
+def test_occurrence_groups_hold_every_entry_once():
+    table = lidar.ray_table()
+    groups, place = lidar._occurrence_groups(table)
+    pad = table.cell.size
+    widths = [entries.shape[1] for _, entries in groups]
+    assert widths == sorted(widths) and sum(e.size for _, e in groups) < table.occurrences.size // 4
+    listed = np.concatenate([cells for cells, _ in groups])
+    assert len(set(listed.tolist())) == listed.size  # no cell in two groups
+    for cells, entries in groups:
+        for c, row in zip(cells, entries):
+            want = table.occurrences[c][table.occurrences[c] != pad]
+            assert sorted(row[row != pad].tolist()) == sorted(want.tolist())
+    unreached = np.sum(table.occurrences != pad, axis=1) == 0
+    assert (place[unreached] == listed.size).all() and (place[listed] == np.arange(listed.size)).all()
+
+
 @pytest.mark.parametrize("stride", [1, 3])
 def test_scan_along_a_path_is_the_union_of_scans(mazes, stride):
     from mars_jax import paths
