@@ -83,7 +83,7 @@ def input_shape(kind: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.
 
 
 def window_distances(plan: LocalPlan, window: int) -> jax.Array:
-    """int32[window, window]: the plan's BFS distances over the local window (-1 unreachable)."""
+    """int16[window, window]: the plan's BFS distances over the local window (-1 unreachable)."""
     box = plan.field.shape[-1]
     off = (box - window) // 2
     return plan.field[off : off + window, off : off + window]

@@ -29,6 +29,22 @@ from mars_jax.maps import crop
 
 UNREACHABLE = -1
 _ONES = jnp.uint32(0xFFFFFFFF)
+# The local searches' distance fields (``local_distances``, ``local_distances_lattice``): two
+# bytes a cell halve the memory traffic of building and reading them. Paths inside a box of
+# S x S cells have fewer than S * S steps, so a bound past that changes nothing.
+FIELD_DTYPE = jnp.int16
+MAX_FIELD_DISTANCE = 2**14 - 1  # leaves room for the search's "not reached" value and + 1
+
+
+def _field_bound(size: int, max_dist: int) -> int:
+    """The local search's bound on path lengths inside a ``size`` x ``size`` box."""
+    bound = min(int(max_dist), size * size - 1)
+    if bound > MAX_FIELD_DISTANCE:
+        raise ValueError(
+            f"local searches hold distances up to {MAX_FIELD_DISTANCE}: a {size}x{size} box with "
+            f"max_dist {max_dist} needs more; use a smaller box or bound"
+        )
+    return bound
 
 
 def num_words(width: int) -> int:
@@ -203,12 +219,15 @@ def local_distances(free: jax.Array, source: jax.Array, size: int, max_dist: int
     """BFS distances inside the ``size`` x ``size`` box centred on ``source`` (size odd).
 
     Paths may only use FREE cells inside the box (the box is the search region); cells outside
-    the grid are not passable. Returns int32[size, size], UNREACHABLE (-1) where none of length
-    <= max_dist exists. Cheap: the box, not the grid, sets the cost of each BFS pass.
+    the grid are not passable. Returns ``FIELD_DTYPE`` (int16) [size, size], UNREACHABLE (-1)
+    where none of length <= max_dist exists (``max_dist`` and the box must keep path lengths
+    within ``MAX_FIELD_DISTANCE``: ValueError otherwise). Cheap: the box, not the grid, sets the
+    cost of each BFS pass.
     """
+    bound = _field_bound(size, max_dist)
     box = crop(free, source, size, False)
     centre = jnp.array([size // 2, size // 2], jnp.int32)
-    return bfs_distances(box, centre, max_dist)
+    return bfs_distances(box, centre, bound).astype(FIELD_DTYPE)
 
 
 # --------------------------------------------------------------------------- nearest target
@@ -364,7 +383,7 @@ def nearest_path(
 
 
 def trace_field(field: jax.Array, goal: jax.Array, max_len: int) -> jax.Array:
-    """Trace a shortest path back through a BFS distance field int32[S, S] (as
+    """Trace a shortest path back through a BFS distance field int[S, S] (as
     ``bfs_distances`` returns) from ``goal`` (int32[2], reachable) to the source.
 
     Returns int32[max_len + 1, 2] in the field's coordinates: entry 0 the source, entry
@@ -527,13 +546,15 @@ def _lattice_nearest_core(free, target, source, max_dist: int):
 
 
 def _lattice_distances_core(free, source, max_dist: int):
-    """``_distances_core`` by the node search, for maps of odd height and width."""
+    """``_distances_core`` by the node search, for maps of odd height and width; distances as
+    ``FIELD_DTYPE`` (``max_dist`` at most ``MAX_FIELD_DISTANCE``)."""
     b, h, w = free.shape
     lat = _lattice(free, source)
     nr, nc = lat.nr, lat.nc
     max_k = max_dist // 2  # node layers base + 2k <= max_dist
     nbits = max(1, max_k.bit_length())
     bit_of = jnp.arange(nbits, dtype=jnp.int32)
+    dt = FIELD_DTYPE
 
     def cond(s):
         k, front, _, _ = s
@@ -548,11 +569,11 @@ def _lattice_distances_core(free, source, max_dist: int):
 
     planes0 = jnp.zeros((nbits, *lat.start.shape), jnp.uint32)
     _, _, seen, planes = jax.lax.while_loop(cond, body, (jnp.int32(0), lat.start, lat.start, planes0))
-    layer = jnp.sum(
-        unpack(jnp.moveaxis(planes, -1, 0), nc).astype(jnp.int32) << bit_of[None, :, None, None], 1
-    )
-    big = jnp.int32(1 << 20)
-    node = jnp.where(unpack(jnp.moveaxis(seen, -1, 0), nc), lat.base[:, None, None] + 2 * layer, big)
+    bits = unpack(jnp.moveaxis(planes, -1, 0), nc).astype(dt)
+    layer = jnp.sum(bits << bit_of.astype(dt)[None, :, None, None], 1, dtype=dt)
+    big = dt(MAX_FIELD_DISTANCE + 1)  # not reached (big + 1 still fits)
+    reached = unpack(jnp.moveaxis(seen, -1, 0), nc)
+    node = jnp.where(reached, lat.base.astype(dt)[:, None, None] + 2 * layer, big)
     # An opening lies one step past the nearer of its (one or two) nodes.
     rows = jnp.pad(node, ((0, 0), (1, 1), (0, 0)), constant_values=big)
     cols = jnp.pad(node, ((0, 0), (0, 0), (1, 1)), constant_values=big)
@@ -565,15 +586,15 @@ def _lattice_distances_core(free, source, max_dist: int):
     odd = jnp.concatenate([odd, h_open[:, :, nc:]], 2)
     dist = jnp.stack([even[:, :nr], odd], 2).reshape(b, 2 * nr, 2 * nc + 1)
     dist = jnp.concatenate([dist, even[:, nr:]], 1)
-    at_source = jnp.where(lat.src_free, 0, big)
+    at_source = jnp.where(lat.src_free, 0, big).astype(dt)
     dist = dist.at[jnp.arange(b), source[:, 0], source[:, 1]].min(at_source, mode="drop")
-    return (jnp.where(free & (dist <= max_dist), dist, UNREACHABLE),)
+    return (jnp.where(free & (dist <= max_dist), dist, dt(UNREACHABLE)),)
 
 
 @functools.partial(jax.jit, static_argnames=("size", "max_dist"))
 def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_dist: int) -> jax.Array:
     """``local_distances`` by the node search where it is exact, for mazes of corridor width 1
-    and wall thickness 1; returns int32[size, size] as ``local_distances``, on any map.
+    and wall thickness 1; returns ``FIELD_DTYPE`` [size, size] as ``local_distances``, on any map.
 
     The node search needs the lattice (no FREE cell of the box at an even row and even column,
     true of every map of a ``maze.generate(..., width=1, thickness=1)`` maze); a box that breaks
@@ -582,6 +603,7 @@ def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_d
     column where needed so that it starts on an even grid row and column (the lattice's
     parity), with the cells outside the box made impassable.
     """
+    bound = _field_bound(size, max_dist)
     half = size // 2
     source = jnp.asarray(source, jnp.int32)
     corner = source - half  # the box's top-left cell
@@ -594,9 +616,9 @@ def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_d
     )
     box = box & inside
     on_lattice = ~jnp.any(box[::2, ::2])
-    dist = _batched(_lattice_distances_core, int(max_dist))(box, shift + half)[0]
+    dist = _batched(_lattice_distances_core, bound)(box, shift + half)[0]
     dist = jax.lax.dynamic_slice(dist, (shift[0], shift[1]), (size, size))
-    grid_search = functools.partial(local_distances, size=size, max_dist=max_dist)
+    grid_search = functools.partial(local_distances, size=size, max_dist=bound)
     return batching.where_needed(grid_search, ~on_lattice, dist, free, source)
 
 

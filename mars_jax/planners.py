@@ -26,7 +26,7 @@ class LocalPlan(NamedTuple):
     dead_end: jax.Array  # bool: no reachable frontier cell in the window
     greedy_goal: jax.Array  # int32[2]: nearest reachable frontier cell of the window
     greedy_action: jax.Array  # int32: its cluster
-    field: jax.Array  # int32[S, S]: BFS distances in the search box, -1 unreachable
+    field: jax.Array  # int16[S, S] (paths.FIELD_DTYPE): BFS distances in the search box, -1 unreachable
     origin: jax.Array  # int32[2]: grid coordinates of field[0, 0]
 
 
@@ -39,7 +39,7 @@ def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
     distances = paths.local_distances_lattice if cfg.lattice_maze else paths.local_distances
     field = distances(grid == maps.FREE, pos, box, cfg.path_bound)
     off = (box - w) // 2
-    dist = field[off : off + w, off : off + w]
+    dist = field[off : off + w, off : off + w].astype(jnp.int32)
     reach = dist >= 0  # reachable cells are FREE
     # Where reachable, the window's frontier is its cells with an UNKNOWN 4-neighbour (off the
     # grid is not UNKNOWN): from a bool crop with a one-cell border (XLA gathers a bool crop
@@ -82,7 +82,7 @@ def local_path(plan: LocalPlan, goal: jax.Array, cfg: EnvConfig) -> tuple[jax.Ar
     """Shortest path (grid coordinates, int32[max_path + 1, 2]) and its length to a local goal."""
     box_goal = goal - plan.origin
     path = paths.trace_field(plan.field, box_goal, cfg.path_bound) + plan.origin
-    length = plan.field[box_goal[0], box_goal[1]]
+    length = plan.field[box_goal[0], box_goal[1]].astype(jnp.int32)
     pad = cfg.max_path - cfg.path_bound
     if pad > 0:
         path = jnp.concatenate([path, jnp.broadcast_to(path[-1], (pad, 2))])

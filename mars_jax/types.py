@@ -8,7 +8,7 @@ from typing import Any
 import chex
 from flax import struct
 
-from mars_jax import lidar, maps, maze, observations
+from mars_jax import lidar, maps, maze, observations, paths
 from mars_jax.readings import COMM_RANGE, READINGS
 
 
@@ -73,6 +73,11 @@ class EnvConfig:
                 f"search_box must be odd and at least the window ({self.window}), got {self.search_box}",
             ),
             (self.path_bound >= 1, f"path_bound must be at least 1, got {self.path_bound}"),
+            (
+                min(self.path_bound, self.search_box**2 - 1) <= paths.MAX_FIELD_DISTANCE,
+                f"local distance fields hold path lengths up to {paths.MAX_FIELD_DISTANCE}: with "
+                f"search_box {self.search_box}, path_bound must be at most that, got {self.path_bound}",
+            ),
             (self.loop_memory >= 1, f"loop_memory must be at least 1, got {self.loop_memory}"),
             (
                 self.observation != "distance" or self.path_bound < 255,

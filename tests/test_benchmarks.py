@@ -81,9 +81,9 @@ def test_memory_benchmark_writes_json(tmp_path, capsys):
     rows = json.loads(out.read_text())["rows"]
     assert [r["case"] for r in rows] == ["train", "eval (MARS-5)"]
     # The state's size is exact arithmetic: at 15x15 one env holds truth, swarm map, agent map and
-    # scanned mask (4 x 225 bytes), the next decision's local plan (its 63x63 int32 distance
+    # scanned mask (4 x 225 bytes), the next decision's local plan (its 63x63 int16 distance
     # field and 25 clusters' goals) plus small counters.
-    plan = 63 * 63 * 4 + 25 * (2 * 4 + 4 + 2)
+    plan = 63 * 63 * 2 + 25 * (2 * 4 + 4 + 2)
     assert 4 * 225 + plan <= rows[0]["env_state_kb_per_env"] * 1024 < 4 * 225 + plan + 512
     assert all(r["peak_mb"] >= r["arguments_mb"] > 0 for r in rows)
     assert memory.main(["--cases", "train:4:3", "--out", str(tmp_path / "x.json")]) == 2

@@ -307,6 +307,11 @@ def test_make_registered_names_and_typos():
         mars_jax.make("Swarm-50-k5-v0", scan_strid=2)
     with pytest.raises(ValueError, match="size"):
         mars_jax.make("Swarm-50-k5-v0", size=3)
+    # Local distance fields are int16: a bound past them is refused at configuration time,
+    # unless the box keeps every path below it anyway.
+    with pytest.raises(ValueError, match="path_bound must be at most that, got 20000"):
+        mars_jax.make("Swarm-50-k5-v0", search_box=131, path_bound=20000)
+    assert mars_jax.make("Swarm-50-k5-v0", path_bound=20000).cfg.path_bound == 20000
 
 
 def test_rollout_greedy_metrics_are_consistent():

@@ -227,6 +227,17 @@ def test_lattice_local_distances_equal_the_grid_search(seed, size, loops):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
+def test_local_fields_are_int16_and_refuse_bounds_past_them(mazes):
+    grid = jnp.asarray(mazes(15, count=1)[0] == maps.FREE)
+    src = jnp.asarray(np.argwhere(np.asarray(grid))[0], jnp.int32)
+    for local in (paths.local_distances, paths.local_distances_lattice):
+        field = local(grid, src, 9, 10**6)  # a bound past the box's 80 steps changes nothing
+        assert field.dtype == paths.FIELD_DTYPE
+        np.testing.assert_array_equal(np.asarray(field), np.asarray(local(grid, src, 9, 80)))
+        with pytest.raises(ValueError, match="distances up to 16383"):
+            local(grid, src, 129, 20000)
+
+
 def test_queries_do_not_retrace():
     import chex
 
