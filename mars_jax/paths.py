@@ -388,27 +388,38 @@ def trace_field(field: jax.Array, goal: jax.Array, max_len: int) -> jax.Array:
 
     Returns int32[max_len + 1, 2] in the field's coordinates: entry 0 the source, entry
     ``field[goal]`` the goal, later entries repeat the goal. Same neighbour preference as
-    ``shortest_path`` (up, left, right, down), hence the same path.
+    ``shortest_path`` (up, left, right, down), hence the same path. Under ``jax.vmap`` the batch
+    is traced in one loop as long as its longest path; an item whose path is traced writes
+    nothing more (a vmapped loop would select the whole path buffer at every step).
     """
-    s0, s1 = field.shape
+    return _batched(_trace_field_core, int(max_len))(field, jnp.asarray(goal, jnp.int32))[0]
+
+
+def _trace_field_core(field, goal, max_len: int):
+    b, s0, s1 = field.shape
+    items = jnp.arange(b)
     moves = jnp.array(_NEIGHBOURS, jnp.int32)
-    length = field[goal[0], goal[1]]
+    length = field[items, goal[:, 0], goal[:, 1]].astype(jnp.int32)  # -1: nothing to trace
 
-    def dist_at(c):
-        inside = (c[0] >= 0) & (c[0] < s0) & (c[1] >= 0) & (c[1] < s1)
-        return jnp.where(inside, field[jnp.clip(c[0], 0, s0 - 1), jnp.clip(c[1], 0, s1 - 1)], -2)
+    def dist_at(c):  # [b, 4, 2] -> [b, 4]; off the field -2
+        inside = (c[..., 0] >= 0) & (c[..., 0] < s0) & (c[..., 1] >= 0) & (c[..., 1] < s1)
+        at = field[items[:, None], jnp.clip(c[..., 0], 0, s0 - 1), jnp.clip(c[..., 1], 0, s1 - 1)]
+        return jnp.where(inside, at.astype(jnp.int32), -2)
 
-    def back(i, s):
-        path, cell = s
-        step = length - i
-        path = path.at[step].set(cell)
-        nbrs = cell[None] + moves
-        ok = jax.vmap(dist_at)(nbrs) == step - 1
-        return path, jnp.where(step > 0, nbrs[jnp.argmax(ok)], cell)
+    def body(s):
+        i, path, cell = s
+        step = length - i  # ``cell`` lies at distance ``step``: write it, move one closer
+        slot = jnp.where(step >= 0, step, max_len + 1)  # past the buffer: dropped
+        path = path.at[items, slot].set(cell, mode="drop")
+        nbrs = cell[:, None, :] + moves
+        ok = dist_at(nbrs) == (step - 1)[:, None]
+        nxt = nbrs[items, jnp.argmax(ok, axis=1)]
+        return i + 1, path, jnp.where((step > 0)[:, None], nxt, cell)
 
-    path0 = jnp.broadcast_to(goal.astype(jnp.int32), (max_len + 1, 2))
-    path, _ = jax.lax.fori_loop(0, jnp.maximum(length, 0) + 1, back, (path0, goal.astype(jnp.int32)))
-    return path
+    path0 = jnp.broadcast_to(goal[:, None, :], (b, max_len + 1, 2))
+    last = jnp.max(length, initial=0)
+    _, path, _ = jax.lax.while_loop(lambda s: s[0] <= last, body, (jnp.int32(0), path0, goal))
+    return (path,)
 
 
 # --------------------------------------------------------------------------- lattice mazes

@@ -227,6 +227,33 @@ def test_lattice_local_distances_equal_the_grid_search(seed, size, loops):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
+def test_trace_field_is_the_shortest_path_batched_and_single(mazes):
+    """Traced back through a BFS field, the path is ``shortest_path``'s (same preference), for
+    a batch of goals near and far (one unreachable: the goal repeated), and one goal alone."""
+    grid = mazes(21, count=1, loop_fraction=0.3)[0]
+    free = jnp.asarray(grid == maps.FREE)
+    src = np.argwhere(grid == maps.FREE)[0].astype(np.int32)
+    field = np.asarray(paths.bfs_distances(free, jnp.asarray(src), 400))
+    reach = np.argwhere(field >= 0)
+    order = np.argsort(field[field >= 0], kind="stable")
+    goals = np.concatenate([reach[order[:: max(1, len(order) // 9)]], [[0, 0]]]).astype(np.int32)
+    max_len = int(field.max()) + 3
+    traced = np.asarray(
+        jax.vmap(paths.trace_field, in_axes=(None, 0, None))(jnp.asarray(field), jnp.asarray(goals), max_len)
+    )
+    for goal, path in zip(goals, traced):
+        if field[tuple(goal)] < 0:
+            np.testing.assert_array_equal(path, np.broadcast_to(goal, path.shape))
+            continue
+        want, length, found = paths.shortest_path(free, jnp.asarray(src), jnp.asarray(goal), max_len)
+        assert bool(found) and int(length) == field[tuple(goal)]
+        np.testing.assert_array_equal(path, np.asarray(want))
+    far = goals[-2]
+    np.testing.assert_array_equal(
+        np.asarray(paths.trace_field(jnp.asarray(field), jnp.asarray(far), max_len)), traced[-2]
+    )
+
+
 def test_local_fields_are_int16_and_refuse_bounds_past_them(mazes):
     grid = jnp.asarray(mazes(15, count=1)[0] == maps.FREE)
     src = jnp.asarray(np.argwhere(np.asarray(grid))[0], jnp.int32)
