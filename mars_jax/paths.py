@@ -610,7 +610,8 @@ def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_d
     The node search needs the lattice (no FREE cell of the box at an even row and even column,
     true of every map of a ``maze.generate(..., width=1, thickness=1)`` maze); a box that breaks
     it is searched by ``local_distances`` instead (under ``jax.vmap`` only those items pay for
-    it: ``batching.where_needed``). The node search runs on the box widened by one row and
+    it: ``batching.where_needed``, from the cropped region, so that no whole map is handed to
+    the branch). The node search runs on the box widened by one row and
     column where needed so that it starts on an even grid row and column (the lattice's
     parity), with the cells outside the box made impassable.
     """
@@ -629,8 +630,13 @@ def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_d
     on_lattice = ~jnp.any(box[::2, ::2])
     dist = _batched(_lattice_distances_core, bound)(box, shift + half)[0]
     dist = jax.lax.dynamic_slice(dist, (shift[0], shift[1]), (size, size))
-    grid_search = functools.partial(local_distances, size=size, max_dist=bound)
-    return batching.where_needed(grid_search, ~on_lattice, dist, free, source)
+
+    def grid_search(box, shift):  # ``local_distances`` from the region: no whole-map argument
+        exact = jax.lax.dynamic_slice(box, (shift[0], shift[1]), (size, size))  # the box's cells
+        centre = jnp.array([half, half], jnp.int32)
+        return bfs_distances(exact, centre, bound).astype(FIELD_DTYPE)
+
+    return batching.where_needed(grid_search, ~on_lattice, dist, box, shift)
 
 
 def nearest_target_lattice(
