@@ -109,7 +109,7 @@ def _occurrence_groups(table: RayTable) -> tuple[list[tuple[np.ndarray, np.ndarr
     Returns ([(cells int32[n], entries int32[n, width]), ...], position int32[P*P]): cell c's
     result is entry ``position[c]`` of the groups' results concatenated, followed by one False.
     Most cells have one or two entries and a few beside the agent sixteen, so a scan gathers
-    about 850 entries instead of P*P times the widest count (7,056 with the defaults).
+    905 entries instead of P*P times the widest count (7,056 with the defaults).
     """
     pad = table.cell.size
     counts = np.sum(table.occurrences != pad, axis=1)

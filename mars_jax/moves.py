@@ -168,7 +168,8 @@ class _Window(NamedTuple):
     """Where the [P, P] patches centred on the items' cells (on the grid) meet the batch's maps
     ([B, H, W], or [B, k, H, W] stacks): each patch's largest window of grid cells (``size`` =
     min(P, H), min(P, W) cells, clamped inside the grid) and the patch's corner relative to the
-    window's. Read and written as whole windows (one index per item), not cell by cell."""
+    window's. Read as whole windows (one index per item) and written one window row at a time
+    (one index per row), not cell by cell."""
 
     top: jax.Array  # int32[m, 2]: the window's top row and left column
     shift: jax.Array  # int32[m, 2]: the patch's top-left cell minus the window's

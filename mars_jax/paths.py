@@ -399,7 +399,8 @@ def _trace_field_core(field, goal, max_len: int):
     b, s0, s1 = field.shape
     items = jnp.arange(b)
     moves = jnp.array(_NEIGHBOURS, jnp.int32)
-    length = field[items, goal[:, 0], goal[:, 1]].astype(jnp.int32)  # -1: nothing to trace
+    # Clamped like the per-item read it replaces (a plain index would fill off the field).
+    length = field.at[items, goal[:, 0], goal[:, 1]].get(mode="clip").astype(jnp.int32)  # -1: nothing
 
     def dist_at(c):  # [b, 4, 2] -> [b, 4]; off the field -2
         inside = (c[..., 0] >= 0) & (c[..., 0] < s0) & (c[..., 1] >= 0) & (c[..., 1] < s1)
@@ -559,6 +560,7 @@ def _lattice_nearest_core(free, target, source, max_dist: int):
 def _lattice_distances_core(free, source, max_dist: int):
     """``_distances_core`` by the node search, for maps of odd height and width; distances as
     ``FIELD_DTYPE`` (``max_dist`` at most ``MAX_FIELD_DISTANCE``)."""
+    assert max_dist <= MAX_FIELD_DISTANCE, max_dist  # callers bound it (``_field_bound``)
     b, h, w = free.shape
     lat = _lattice(free, source)
     nr, nc = lat.nr, lat.nc

@@ -161,6 +161,7 @@ def test_occurrence_groups_hold_every_entry_once():
             want = table.occurrences[c][table.occurrences[c] != pad]
             assert sorted(row[row != pad].tolist()) == sorted(want.tolist())
     unreached = np.sum(table.occurrences != pad, axis=1) == 0
+    assert set(listed.tolist()) | set(np.flatnonzero(unreached).tolist()) == set(range(place.size))
     assert (place[unreached] == listed.size).all() and (place[listed] == np.arange(listed.size)).all()
 
 

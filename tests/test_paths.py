@@ -252,6 +252,15 @@ def test_trace_field_is_the_shortest_path_batched_and_single(mazes):
     np.testing.assert_array_equal(
         np.asarray(paths.trace_field(jnp.asarray(field), jnp.asarray(far), max_len)), traced[-2]
     )
+    # An int16 field (as the local plan's) and a buffer shorter than the far paths: the first
+    # max_len + 1 cells of the same path.
+    short = 5
+    cut = jax.vmap(paths.trace_field, in_axes=(None, 0, None))(
+        jnp.asarray(field.astype(np.int16)), jnp.asarray(goals), short
+    )
+    for goal, path, whole in zip(goals, np.asarray(cut), traced):
+        if field[tuple(goal)] >= 0:
+            np.testing.assert_array_equal(path, whole[: short + 1])
 
 
 def test_local_fields_are_int16_and_refuse_bounds_past_them(mazes):
@@ -260,7 +269,8 @@ def test_local_fields_are_int16_and_refuse_bounds_past_them(mazes):
     for local in (paths.local_distances, paths.local_distances_lattice):
         field = local(grid, src, 9, 10**6)  # a bound past the box's 80 steps changes nothing
         assert field.dtype == paths.FIELD_DTYPE
-        np.testing.assert_array_equal(np.asarray(field), np.asarray(local(grid, src, 9, 80)))
+        box = np.asarray(maps.crop(grid, src, 9, False))
+        np.testing.assert_array_equal(np.asarray(field), reference.bfs_distances(box, (4, 4), 10**6))
         with pytest.raises(ValueError, match="distances up to 16383"):
             local(grid, src, 129, 20000)
 
