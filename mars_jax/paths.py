@@ -36,9 +36,15 @@ FIELD_DTYPE = jnp.int16
 MAX_FIELD_DISTANCE = 2**14 - 1  # leaves room for the search's "not reached" value and + 1
 
 
+def field_bound(size: int, max_dist: int) -> int:
+    """The longest path a local search in a ``size`` x ``size`` box with bound ``max_dist`` can
+    find (``EnvConfig`` keeps it within ``MAX_FIELD_DISTANCE``)."""
+    return min(int(max_dist), size * size - 1)
+
+
 def _field_bound(size: int, max_dist: int) -> int:
-    """The local search's bound on path lengths inside a ``size`` x ``size`` box."""
-    bound = min(int(max_dist), size * size - 1)
+    """``field_bound``, or a ValueError where the field's dtype cannot hold it."""
+    bound = field_bound(size, max_dist)
     if bound > MAX_FIELD_DISTANCE:
         raise ValueError(
             f"local searches hold distances up to {MAX_FIELD_DISTANCE}: a {size}x{size} box with "
@@ -224,9 +230,12 @@ def local_distances(free: jax.Array, source: jax.Array, size: int, max_dist: int
     within ``MAX_FIELD_DISTANCE``: ValueError otherwise). Cheap: the box, not the grid, sets the
     cost of each BFS pass.
     """
-    bound = _field_bound(size, max_dist)
-    box = crop(free, source, size, False)
-    centre = jnp.array([size // 2, size // 2], jnp.int32)
+    return _box_field(crop(free, source, size, False), _field_bound(size, max_dist))
+
+
+def _box_field(box: jax.Array, bound: int) -> jax.Array:
+    """BFS distances from the centre of a square box bool[S, S], as ``FIELD_DTYPE``."""
+    centre = jnp.array([box.shape[0] // 2, box.shape[1] // 2], jnp.int32)
     return bfs_distances(box, centre, bound).astype(FIELD_DTYPE)
 
 
@@ -634,9 +643,7 @@ def local_distances_lattice(free: jax.Array, source: jax.Array, size: int, max_d
     dist = jax.lax.dynamic_slice(dist, (shift[0], shift[1]), (size, size))
 
     def grid_search(box, shift):  # ``local_distances`` from the region: no whole-map argument
-        exact = jax.lax.dynamic_slice(box, (shift[0], shift[1]), (size, size))  # the box's cells
-        centre = jnp.array([half, half], jnp.int32)
-        return bfs_distances(exact, centre, bound).astype(FIELD_DTYPE)
+        return _box_field(jax.lax.dynamic_slice(box, (shift[0], shift[1]), (size, size)), bound)
 
     return batching.where_needed(grid_search, ~on_lattice, dist, box, shift)
 

@@ -74,7 +74,7 @@ class EnvConfig:
             ),
             (self.path_bound >= 1, f"path_bound must be at least 1, got {self.path_bound}"),
             (
-                min(self.path_bound, self.search_box**2 - 1) <= paths.MAX_FIELD_DISTANCE,
+                paths.field_bound(self.search_box, self.path_bound) <= paths.MAX_FIELD_DISTANCE,
                 f"local distance fields hold path lengths up to {paths.MAX_FIELD_DISTANCE}: with "
                 f"search_box {self.search_box}, path_bound must be at most that, got {self.path_bound}",
             ),
