@@ -395,6 +395,40 @@ def _one_step_example(config: DQNConfig) -> replay.Transition:
     )
 
 
+def select_actions(
+    config: DQNConfig, q: jax.Array, frontier: jax.Array, feasible: jax.Array, eps: jax.Array, keys: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Epsilon-greedy acting of the trainer: (action int32[n], best int32[n]).
+
+    ``q`` float32[n, A] are the online network's values, ``frontier`` / ``feasible`` bool[n, A]
+    the local plan's masks, ``eps`` the exploration rate and ``keys`` four PRNG keys (explore
+    or not, uniform action, masked action, feasible or uniform). ``best`` is the greedy choice:
+    with ``action_mask`` the argmax among the frontier clusters (``CENTRE`` where there is none:
+    a dead end), else the plain argmax. With probability ``eps`` an env explores instead: with
+    ``action_mask`` a uniform frontier cluster (``CENTRE`` at a dead end); without, a uniform
+    feasible cluster with probability ``explore_feasible`` and a uniform one otherwise."""
+    k_explore, k_random, k_feasible, k_kind = keys
+    n, a_dim = q.shape
+    has_move = frontier.any(-1)
+    explore = jax.random.uniform(k_explore, (n,)) < eps
+    random_action = jax.random.randint(k_random, (n,), 0, a_dim)
+    if config.action_mask:
+        logits = jnp.where(frontier, 0.0, -jnp.inf)
+        pick = jax.random.categorical(k_feasible, jnp.where(has_move[:, None], logits, 0.0))
+        random_action = jnp.where(has_move, pick, CENTRE)
+        best = jnp.where(has_move, masked_argmax(q, frontier), CENTRE)
+    else:
+        if config.explore_feasible > 0:
+            logits = jnp.where(feasible, 0.0, -jnp.inf)
+            feasible_action = jax.random.categorical(
+                k_feasible, jnp.where(feasible.any(-1, keepdims=True), logits, 0.0)
+            )
+            pick_feasible = jax.random.uniform(k_kind, (n,)) < config.explore_feasible
+            random_action = jnp.where(pick_feasible, feasible_action, random_action)
+        best = jnp.argmax(q, -1)
+    return jnp.where(explore, random_action, best).astype(jnp.int32), best.astype(jnp.int32)
+
+
 def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
     """``init(key)``: fresh networks, optimiser, an empty buffer and ``num_envs`` reset mazes."""
     env = make_env(config)
@@ -498,30 +532,13 @@ def make_iteration(
     all_actions = replay.pack_mask(jnp.ones(a_dim, bool))
 
     def env_step(rs: RunnerState, _):
-        key, k_explore, k_random, k_feasible, k_kind, k_env = jax.random.split(rs.key, 6)
+        keys = jax.random.split(rs.key, 6)
+        key, k_env = keys[0], keys[5]
         q = net.apply(rs.params, _expand(config, rs.obs))
         plan = jax.tree_util.tree_map(lambda x: x[:, 0], rs.env_state.plan)  # each env's decision
         frontier = plan.frontier  # bool[n, A]
-        has_move = frontier.any(-1)
         eps = eps_fn(rs.env_steps)
-        explore = jax.random.uniform(k_explore, (n,)) < eps
-        random_action = jax.random.randint(k_random, (n,), 0, a_dim)
-        if masked:
-            logits = jnp.where(frontier, 0.0, -jnp.inf)
-            pick = jax.random.categorical(k_feasible, jnp.where(has_move[:, None], logits, 0.0))
-            random_action = jnp.where(has_move, pick, CENTRE)
-            best = jnp.where(has_move, masked_argmax(q, frontier), CENTRE)
-        else:
-            if config.explore_feasible > 0:
-                mask = plan.feasible  # bool[n, A]
-                logits = jnp.where(mask, 0.0, -jnp.inf)
-                feasible_action = jax.random.categorical(
-                    k_feasible, jnp.where(mask.any(-1, keepdims=True), logits, 0.0)
-                )
-                pick_feasible = jax.random.uniform(k_kind, (n,)) < config.explore_feasible
-                random_action = jnp.where(pick_feasible, feasible_action, random_action)
-            best = jnp.argmax(q, -1)
-        action = jnp.where(explore, random_action, best).astype(jnp.int32)
+        action, best = select_actions(config, q, plan.frontier, plan.feasible, eps, keys[1:5])
         obs, env_state, reward, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k_env, n), rs.env_state, action, rs.env_params
         )

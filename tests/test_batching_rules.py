@@ -75,16 +75,22 @@ def test_global_planner_unchanged_when_only_some_agents_search(mid_exploration, 
     assert (found <= picked).all() and found[picked].any() == (searching > 0)
 
 
-@pytest.mark.parametrize("needing", [0, 3, 5, 6, 40])
+@pytest.mark.parametrize(
+    "needing",
+    [(), (0, 7, 14), (0, 7, 14, 21, 28), (3,), (1, 2, 3, 4, 5), (9, 17, 26, 33, 39), (0, 7, 14, 21, 28, 35)]
+    + [tuple(range(1, B)), tuple(range(B))],
+)
 def test_where_needed_with_unbatched_arguments(needing):
     """Items that need ``fn`` get it, the others the fallback, for each of the rule's three
     branches (none, gathered into 40 // 8 = 5, all); an unbatched argument (a table) stays
-    unbatched and a batched one is gathered with the items."""
+    unbatched and a batched one is gathered with the items. The needing sets include ones
+    without item 0 (the gathered branch's unused slots point there: a rule that wrote them
+    would hand item 0 ``fn``'s result) and ones that fill the 5 gathered slots exactly."""
     from mars_jax import batching
 
     table = jnp.arange(12.0).reshape(3, 4)
     x = jnp.arange(B, dtype=jnp.float32)
-    need = jnp.zeros(B, bool).at[jnp.arange(needing) * 7 % B].set(True)
+    need = jnp.zeros(B, bool).at[jnp.asarray(needing, jnp.int32)].set(True)
     fallback = -jnp.ones((B, 4))
     fn = lambda t, v: t[1] * v + t[2]  # noqa: E731
     out = jax.jit(jax.vmap(lambda n, f, v: batching.where_needed(fn, n, f, table, v), in_axes=(0, 0, 0)))(

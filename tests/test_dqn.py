@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import chex
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -294,3 +295,223 @@ def test_short_run_learns_to_avoid_infeasible_actions():
     assert float(before) > 0.5, before
     assert float(after) < 0.5 * float(before), (before, after)
     assert np.isfinite(np.asarray(metrics["loss"][-50:])).all()
+
+
+def test_n_step_windows_ending_at_their_last_step_or_twice():
+    g = 0.5
+    # A termination at the window's last step: the whole return, no bootstrap (d_2 = 0).
+    out = _window([1.0, 2.0, 4.0], [g, g, 0.0], [False, False, True], g)
+    assert out.reward == 1 + g * 2 + g * g * 4 and out.discount == 0.0 and out.next_obs["t"] == 102
+    # Two episode ends inside one window (a one-step episode follows the first): the return and
+    # the bootstrap stop at the first end, nothing of the second episode leaks in.
+    out = _window([1.0, 2.0, 4.0, 8.0], [g, 0.0, 0.0, g], [False, True, True, False], g)
+    assert out.reward == 1 + g * 2 and out.discount == 0.0 and out.next_obs["t"] == 101
+    assert out.next_mask == 1001 and out.next_expert == 11
+    # A truncation then a termination: r0 only, bootstrapping from s'_0 with its d_0 = g.
+    out = _window([1.0, 2.0, 4.0], [g, 0.0, g], [True, True, False], g)
+    assert out.reward == 1.0 and out.discount == g and out.next_obs["t"] == 100
+
+
+def _acting(masked: bool, explore_feasible: float = 0.0) -> dqn.DQNConfig:
+    return dqn.DQNConfig(size=15, action_mask=masked, explore_feasible=explore_feasible)
+
+
+# Three envs: frontier clusters {3, 7} and {5}, and a dead end (no frontier cluster); the
+# feasible clusters hold them and a few more. Q is highest on a cluster outside each mask.
+FRONTIER = np.zeros((3, 25), bool)
+FRONTIER[0, [3, 7]] = FRONTIER[1, 5] = True
+FEASIBLE = FRONTIER.copy()
+FEASIBLE[0, [12, 20]] = FEASIBLE[1, 12] = FEASIBLE[2, [11, 12]] = True
+Q = np.zeros((3, 25), np.float32)
+Q[:, 24] = 9.0  # outside every mask
+Q[0, 7], Q[0, 3] = 2.0, 1.0
+Q[1, 5] = -4.0  # the only frontier cluster, however low its value
+Q[2, 0] = 5.0
+
+
+def test_masked_acting_takes_the_argmax_among_frontier_clusters():
+    """Epsilon 0: the argmax among the frontier clusters (7, 5), the own cluster (12) at a dead
+    end; unmasked, the plain argmax (24 everywhere)."""
+    keys = jax.random.split(jax.random.key(0), 4)
+    args = (jnp.asarray(Q), jnp.asarray(FRONTIER), jnp.asarray(FEASIBLE), jnp.float32(0.0), keys)
+    action, best = dqn.select_actions(_acting(True), *args)
+    np.testing.assert_array_equal(action, [7, 5, dqn.CENTRE])
+    np.testing.assert_array_equal(best, [7, 5, dqn.CENTRE])
+    action, best = dqn.select_actions(_acting(False), *args)
+    np.testing.assert_array_equal(action, [24, 24, 24])
+
+
+@pytest.mark.parametrize(
+    ("masked", "explore_feasible", "allowed"),
+    [
+        (True, 0.0, [{3, 7}, {5}, {12}]),  # frontier clusters; the own cluster at a dead end
+        (False, 1.0, [{3, 7, 12, 20}, {5, 12}, {11, 12}]),  # feasible clusters
+        (False, 0.0, [set(range(25))] * 3),  # the paper's epsilon-greedy: any cluster
+    ],
+)
+def test_exploration_draws_uniformly_from_its_set(masked, explore_feasible, allowed):
+    """Epsilon 1 over 3000 draws: every pick is in the env's set and each member is drawn."""
+    draws = 3000
+    select = jax.jit(
+        jax.vmap(
+            lambda k: dqn.select_actions(
+                _acting(masked, explore_feasible),
+                jnp.asarray(Q),
+                jnp.asarray(FRONTIER),
+                jnp.asarray(FEASIBLE),
+                jnp.float32(1.0),
+                jax.random.split(k, 4),
+            )[0]
+        )
+    )
+    actions = np.asarray(select(jax.random.split(jax.random.key(1), draws)))  # [draws, 3]
+    for env, members in enumerate(allowed):
+        counts = np.bincount(actions[:, env], minlength=25)
+        assert set(np.nonzero(counts)[0]) == members, env
+        expected = draws / len(members)
+        assert np.all(np.abs(counts[sorted(members)] - expected) < 5 * np.sqrt(expected) + 1), counts
+
+
+class Lookup(nn.Module):
+    """Q(s, a) = scale * s[a, 0]: the first feature of each cluster, so a loss is arithmetic."""
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return obs[..., 0] * self.param("scale", nn.initializers.ones, ())
+
+
+@dataclasses.dataclass(frozen=True)
+class LookupConfig(dqn.DQNConfig):
+    def network(self) -> nn.Module:
+        return Lookup()
+
+
+def _lookup_batch(q_s, q_next, action, reward, discount, expert, next_expert, mask=None, next_mask=None):
+    """A replay batch whose observations' first feature holds the given values (float16-exact)."""
+
+    def obs(values):
+        x = np.zeros((len(values), 25, 12), np.float32)
+        x[:, :, 0] = values
+        return {"features": jnp.asarray(x, jnp.float16)}
+
+    b = len(action)
+    bits = lambda m: replay.pack_mask(jnp.ones((b, 25), bool) if m is None else jnp.asarray(m))  # noqa: E731
+    return replay.Transition(
+        obs=obs(q_s), action=jnp.asarray(action, jnp.int32), reward=jnp.asarray(reward, jnp.float32),
+        discount=jnp.asarray(discount, jnp.float32), next_obs=obs(q_next), next_mask=bits(next_mask),
+        mask=bits(mask), expert=jnp.asarray(expert, jnp.int32),
+        next_expert=jnp.asarray(next_expert, jnp.int32),
+    )  # fmt: skip
+
+
+def _rows(*entries):
+    """float32[len(entries), 25]: zeros but ``{action: value}`` per row."""
+    out = np.zeros((len(entries), 25), np.float32)
+    for i, row in enumerate(entries):
+        for a, v in row.items():
+            out[i, a] = v
+    return out
+
+
+ONLINE = {"params": {"scale": jnp.float32(1.0)}}
+TARGET = {"params": {"scale": jnp.float32(2.0)}}  # Q_target = 2 x Q_online on the same state
+
+
+def _huber(x):
+    return 0.5 * x * x if abs(x) <= 1.0 else abs(x) - 0.5
+
+
+def test_demonstration_loss_by_hand():
+    """Three transitions, Double DQN target and DQfD's margin term (margin 0.8), by hand.
+
+    Row 0: Q(s) = {3: 2, 5: 1}, took 5, expert 3 (already best by more than the margin: 0).
+    Row 1: Q(s) = {6: 1.5}, took 6, expert 4 (Q 0): max(1.5 + .8, 0) - 0 = 2.3.
+    Row 2: no expert (-1): no margin, and not counted in the mean (2.3 / 2, not / 3).
+    Targets: Q_online(s') = {7: 1, 9: 3} in every row, Q_target twice that; r = 4, 0, -2.
+    """
+    cfg = LookupConfig(size=15, observation="features", q_network="cluster", demo_weight=2.0, demo_margin=0.8)
+    q_s = _rows({3: 2.0, 5: 1.0}, {6: 1.5}, {0: 0.5})
+    q_next = _rows(*[{7: 1.0, 9: 3.0}] * 3)
+    batch = _lookup_batch(q_s, q_next, [5, 6, 0], [4.0, 0.0, -2.0], [0.5, 0.25, 0.0], [3, 4, -1], [7, 7, 9])
+    loss_fn = jax.jit(dqn.make_loss(cfg))
+    # y = 0.1 r + d * Q_target(s', argmax Q_online(s') = 9) = 0.1 r + d * 6
+    y = [0.4 + 0.5 * 6.0, 0.0 + 0.25 * 6.0, -0.2 + 0.0]
+    td = np.mean([_huber(1.0 - y[0]), _huber(1.5 - y[1]), _huber(0.5 - y[2])])
+    demo = (0.0 + 2.3) / 2
+    for weight in (0.0, 2.0, 0.5):
+        loss, (q_mean, margin) = loss_fn(ONLINE, TARGET, batch, jnp.float32(weight))
+        assert float(margin) == pytest.approx(demo, rel=1e-6)
+        assert float(loss) == pytest.approx(td + weight * demo, rel=1e-6)  # added, weighted
+        assert float(q_mean) == pytest.approx(1.0, rel=1e-6)  # (1 + 1.5 + 0.5) / 3
+    # The term's gradient is its own: on the scale (Q = scale x feature) it is row 1's
+    # d(1.5 scale + 0.8 - 0 scale) / 2 = 0.75 (row 0's max is the expert's own Q: 0).
+    grad = lambda w: jax.grad(lambda p: loss_fn(p, TARGET, batch, w)[0])(ONLINE)["params"]["scale"]  # noqa: E731
+    assert float(grad(jnp.float32(1.0)) - grad(jnp.float32(0.0))) == pytest.approx(1.5 / 2, rel=1e-5)
+
+
+def test_demonstration_loss_allows_the_expert_under_the_mask():
+    """With ``action_mask`` the margin's max runs over the frontier clusters and the expert's,
+    even where the mask leaves the expert out: row 0's mask {0} holds only Q -3, so the term
+    is max(-3 + .8, Q(a_E) = 0) - 0 = 0 (not -2.2); row 1's mask {1} keeps 6 out: max(1 + .8,
+    0) - 0 = 1.8 instead of 2.3. The target's argmax is masked too (row 0: {7} -> 2 x 1)."""
+    cfg = LookupConfig(
+        size=15, observation="features", q_network="cluster", demo_weight=1.0, action_mask=True
+    )
+    q_s = _rows({0: -3.0, 5: 1.0}, {1: 1.0, 6: 1.5})
+    q_next = _rows({7: 1.0, 9: 3.0}, {7: 1.0, 9: 3.0})
+    mask = np.zeros((2, 25), bool)
+    mask[0, 0] = mask[1, 1] = True
+    next_mask = np.zeros((2, 25), bool)
+    next_mask[0, 7] = next_mask[1, [7, 9]] = True
+    batch = _lookup_batch(q_s, q_next, [5, 1], [4.0, 0.0], [0.5, 0.5], [4, 4], [7, 7], mask, next_mask)
+    loss, (_, margin) = jax.jit(dqn.make_loss(cfg))(ONLINE, TARGET, batch, jnp.float32(1.0))
+    assert float(margin) == pytest.approx((0.0 + 1.8) / 2, rel=1e-6)
+    y = [0.4 + 0.5 * 2.0, 0.0 + 0.5 * 6.0]
+    td = np.mean([_huber(1.0 - y[0]), _huber(1.0 - y[1])])
+    assert float(loss) == pytest.approx(td + 0.9, rel=1e-6)
+
+
+def test_greedy_bootstrap_by_hand():
+    """``bootstrap: greedy``: y = 0.1 r + d * Q_target(s', a_E(s')), 0 where s' has no expert
+    (-1: a dead end); the online argmax plays no part (row 0's argmax is 9, its expert 7)."""
+    cfg = LookupConfig(size=15, observation="features", q_network="cluster", bootstrap="greedy")
+    q_s = _rows({5: 1.0}, {6: 1.5}, {0: 0.5})
+    # Row 2's s' values every cluster (cluster 0, where a clipped -1 would read, at 1): its
+    # target must still not bootstrap.
+    q_next = _rows({7: 1.0, 9: 3.0}, {7: 1.0, 9: 3.0}, {0: 1.0, 7: 1.0, 9: 3.0})
+    batch = _lookup_batch(q_s, q_next, [5, 6, 0], [4.0, 0.0, -2.0], [0.5, 0.5, 0.5], [3, 4, -1], [7, 9, -1])
+    loss, _ = jax.jit(dqn.make_loss(cfg))(ONLINE, TARGET, batch, jnp.float32(0.0))
+    y = [0.4 + 0.5 * 2.0, 0.0 + 0.5 * 6.0, -0.2 + 0.0]
+    td = np.mean([_huber(1.0 - y[0]), _huber(1.5 - y[1]), _huber(0.5 - y[2])])
+    assert float(loss) == pytest.approx(td, rel=1e-6)
+
+
+def test_demonstration_weight_schedule():
+    """Linear from ``demo_weight`` to ``demo_weight_end`` over ``demo_decay_steps`` transitions,
+    then constant; 0 decay steps is the end weight from the first transition on (the start
+    weight only at 0)."""
+    cfg = dqn.DQNConfig(demo_weight=2.0, demo_weight_end=0.5, demo_decay_steps=1000)
+    w = dqn.demo_schedule(cfg)
+    np.testing.assert_allclose([w(0), w(400), w(1000), w(5000)], [2.0, 1.4, 0.5, 0.5], rtol=1e-6)
+    w = dqn.demo_schedule(dataclasses.replace(cfg, demo_decay_steps=0))
+    np.testing.assert_allclose([w(0), w(1), w(512)], [2.0, 0.5, 0.5], rtol=1e-6)
+
+
+def test_iteration_weighs_the_demonstrations_by_the_schedule_at_its_transitions():
+    """Two configs that differ only in the schedule (3 -> 1 over 4 x 8 transitions, and 1
+    throughout), one iteration from the same state: the same batch and margin term, and losses
+    apart by (w(8) - 1) x margin, w(8) = 2.5 (the weight at the transitions collected so far)."""
+    base = dict(
+        size=15, num_envs=8, maze_bank=8, buffer_size=64, learning_starts=8, batch_size=8,
+        grad_steps_per_iter=1, observation="features", q_network="cluster", demo_weight_end=1.0,
+    )  # fmt: skip
+    ramp = LookupConfig(**base, demo_weight=3.0, demo_decay_steps=32)
+    flat = LookupConfig(**base, demo_weight=1.0)
+    state = jax.jit(dqn.make_init(flat))(jax.random.key(0))
+    state = state.replace(params=ONLINE, target_params=TARGET, opt_state=dqn.optimizer(flat).init(ONLINE))
+    _, m_ramp = jax.jit(dqn.make_iteration(ramp))(state)
+    _, m_flat = jax.jit(dqn.make_iteration(flat))(state)
+    assert float(m_ramp["learned"]) == 1.0 and float(m_ramp["demo_loss"]) > 0
+    assert float(m_ramp["demo_loss"]) == float(m_flat["demo_loss"])
+    gap = float(m_ramp["loss"] - m_flat["loss"])
+    assert gap == pytest.approx(1.5 * float(m_flat["demo_loss"]), rel=1e-5)

@@ -379,3 +379,55 @@ def test_agent_starts_do_not_depend_on_k():
         np.testing.assert_array_equal(runs[k].agents.pos[:, :1], runs[1].agents.pos)
     np.testing.assert_array_equal(runs[5].agents.pos[:, :2], runs[2].agents.pos)
     assert len({tuple(p) for p in np.asarray(runs[5].agents.pos[0])}) > 1  # not all on one cell
+
+
+@pytest.fixture(scope="module")
+def partial_reset():
+    """16 envs of 15x15 mazes mid-way (5 greedy decisions in), with the batched step and the
+    single step compiled once."""
+    env = ExplorationEnv(size=15)
+    params = env.params_with_maze_bank(jax.random.key(0), 64, env.default_params.replace(max_rounds=50))
+    b = 16
+    _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(1), b), params)
+    batched = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    for t in range(5):
+        greedy = state.plan.greedy_action[:, 0]
+        _, state, *_ = batched(jax.random.split(jax.random.key(t), b), state, greedy, params)
+    return env, params, state, batched, jax.jit(env.step)
+
+
+def _leaves(tree):
+    """A pytree's leaves as NumPy arrays (typed PRNG keys as their key data)."""
+    plain = lambda x: jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x  # noqa: E731
+    return [np.asarray(plain(x)) for x in jax.tree_util.tree_leaves(tree)]
+
+
+@pytest.mark.parametrize(
+    "ending",
+    [(), (5,), (3, 11), (1, 2, 4, 6, 9, 15)],
+    ids=["none", "one-not-item-0", "exactly-the-gathered-capacity", "more-than-it"],
+)
+def test_batched_step_with_a_partial_auto_reset(partial_reset, ending):
+    """Under ``vmap`` the envs whose maze ends (here: truncated at ``max_rounds``) draw a new
+    maze and the others go on: every leaf of the batched step's output equals that env's own
+    step, bit for bit, for each branch of the reset's batching rule (16 envs gather 2). The
+    bug it catches: the rule writing its unused gathered slots (a new maze in env 0)."""
+    env, params, state, batched, single = partial_reset
+    b = state.round.shape[0]
+    ends = np.isin(np.arange(b), ending)
+    state = state.replace(round=jnp.where(jnp.asarray(ends), params.max_rounds - 1, state.round))
+    keys = jax.random.split(jax.random.key(9), b)
+    action = state.plan.greedy_action[:, 0]
+    out = batched(keys, state, action, params)
+    info, after = out[4], out[1]
+    np.testing.assert_array_equal(np.asarray(info["maze_done"]), ends)  # the premise
+    for e in range(b):
+        one = single(keys[e], jax.tree_util.tree_map(lambda x, e=e: x[e], state), action[e], params)
+        for got, want in zip(_leaves(out), _leaves(one), strict=True):
+            np.testing.assert_array_equal(got[e], want, err_msg=f"env {e}")
+    rounds, before = np.asarray(after.round), np.asarray(state.round)
+    np.testing.assert_array_equal(rounds, np.where(ends, 0, before + 1))
+    same_maze = (np.asarray(after.truth) == np.asarray(state.truth)).all(axis=(1, 2))
+    assert same_maze[~ends].all()  # the others keep their maze, their decisions counted on
+    np.testing.assert_array_equal(np.asarray(after.metrics.decisions[:, 0])[ends], 0)
+    assert (np.asarray(after.metrics.decisions[:, 0])[~ends] == 6).all()

@@ -179,6 +179,71 @@ def test_is_terminal_agrees_with_done(small):
         assert bool(done) == ended
 
 
+@pytest.fixture(scope="module")
+def corridor():
+    """A 45x45 adapter, the jitted step and is_terminal, and two hand-made states in
+    ``corridors.two_corridors``: at (22, 3) a dead end (the frontier is off the window), at
+    (22, 12) not (the frontier, (22, 30), is in it). Cluster 0 is infeasible at both, so that
+    action leaves the maps as they are: the state a step reaches is the state with one more
+    round, and it is the state ``done`` speaks of before any relocation or new maze."""
+    from corridors import corridor_state
+
+    base = GymnaxExploration(size=45)
+    params = base.default_params
+    states = {
+        "dead-end": corridor_state(base.env, params, jax.random.key(0), (22, 3)),
+        "open": corridor_state(base.env, params, jax.random.key(0), (22, 12)),
+    }
+    for s in states.values():
+        assert not bool(s.plan.feasible[0, 0])
+    assert bool(states["dead-end"].plan.dead_end[0]) and not bool(states["open"].plan.dead_end[0])
+    step = jax.jit(base.step)
+    return base, params, states, step, jax.jit(base.is_terminal)
+
+
+def _coverage(state) -> float:
+    """A coverage threshold the state's known FREE cells reach by half a cell."""
+    return (int(state.free_known) - 0.5) / int(state.free_total)
+
+
+@pytest.mark.parametrize(
+    ("start", "change", "charge", "done"),
+    [
+        ("open", {}, False, False),
+        ("open", {"coverage": True}, False, True),
+        ("open", {"max_rounds": True}, False, True),
+        ("dead-end", {}, False, True),  # the paper's MDP: a dead end ends the local episode
+        ("dead-end", {}, True, False),  # charged: the global planner walks on, the episode too
+        ("dead-end", {"max_rounds": True}, True, True),
+        ("dead-end", {"coverage": True}, True, True),
+    ],
+)
+def test_is_terminal_is_done_of_the_state_reached(corridor, start, change, charge, done):
+    """``is_terminal`` of the state a step reaches (before the reset) is that step's ``done``,
+    on each branch: coverage reached, the round limit, a dead end with and without the charge.
+    The bugs it catches: any of the three terms dropped from ``is_terminal``, or the dead end
+    not excused by ``charge_relocation``."""
+    base, params, states, step, is_terminal = corridor
+    state = states[start]
+    params = params.replace(charge_relocation=charge)
+    if change.get("coverage"):  # (else 0.8: far off)
+        params = params.replace(coverage=_coverage(state))
+    if change.get("max_rounds"):
+        params = params.replace(max_rounds=int(state.round) + 1)
+    out = step(jax.random.key(1), state, jnp.int32(0), params)
+    info = out[-1]
+    assert bool(info["terminated"] | info["truncated"]) == done
+    reached = state.replace(round=state.round + 1)
+    if not (start == "dead-end" and charge and not done):  # s' is the state reached
+        np.testing.assert_array_equal(
+            np.asarray(info["final_observation"]), np.asarray(base.get_obs(reached))
+        )
+        assert bool(is_terminal(reached, params)) == done
+    else:  # the walk on was charged to this step: s' is where it ended
+        assert tuple(np.asarray(out[1].agents.pos[0])) == (22, 30)
+        assert not bool(is_terminal(out[1], params)) and not bool(is_terminal(reached, params))
+
+
 # gymnax 1.x's contract, stood in without installing it: the pieces the adapter imports
 # (Environment, spaces) and the distribution's version, on a path of its own in a subprocess.
 _STUB = {

@@ -64,10 +64,37 @@ def test_open_room_reveals_a_disc():
     assert (out != W).all()
 
 
-def test_outside_the_grid_reads_as_wall():
-    grid = np.full((5, 5), F, np.int8)  # no border walls
-    out = np.asarray(scan(jnp.asarray(grid), jnp.array([0, 0])))
-    assert (out == F).all()  # the whole grid is seen; nothing outside is written
+@pytest.mark.parametrize("size", [5, 12, 30])
+def test_outside_the_grid_reads_as_wall(size):
+    """A scan of a grid without border walls is the scan of the same grid inside a ring of
+    WALL, cropped back, for agents in corners, on edges and inside; in the ringed grid the
+    rays do reach the ring. The bugs it catches: the patch filled with FREE off the grid (its
+    cells there are WALL), a merge that wraps around or writes across the edge."""
+    rng = np.random.default_rng(size)
+    grid = np.where(rng.random((size, size)) < 0.2, W, F).astype(np.int8)
+    cells = [(0, 0), (0, size - 1), (size - 1, 0), (size - 1, size - 1), (0, size // 2), (size // 2, 1)]
+    ringed = np.pad(grid, 1, constant_values=W)
+    for r, c in cells:
+        grid[r, c] = ringed[r + 1, c + 1] = F
+    for r, c in cells:
+        out = np.asarray(scan(jnp.asarray(grid), jnp.array([r, c])))
+        inside = np.asarray(scan(jnp.asarray(ringed), jnp.array([r + 1, c + 1])))
+        np.testing.assert_array_equal(out, inside[1:-1, 1:-1], err_msg=f"{(r, c)}")
+        ring = np.ones_like(inside, bool)
+        ring[1:-1, 1:-1] = False
+        assert (inside[ring] == W).any()  # some ray went to the edge and met the wall there
+        assert (out != W).sum() > 0 and out[r, c] == F
+    # An open 5x5 from its corner: everything is seen. The scan's patch shows the cells just
+    # off the grid as WALL (the rays stop there) and nothing else off it; the map drops them.
+    open_grid = jnp.full((5, 5), F, jnp.int8)
+    assert (np.asarray(scan(open_grid, jnp.array([0, 0]))) == F).all()
+    local = np.asarray(lidar.scan_patch(open_grid, jnp.array([0, 0])))
+    p = local.shape[0] // 2
+    off = np.ones_like(local, bool)
+    off[p : p + 5, p : p + 5] = False
+    assert set(np.unique(local[off])) == {maps.UNKNOWN, W}
+    assert local[p - 1, p] == W and local[p, p - 1] == W
+    np.testing.assert_array_equal(local[p : p + 5, p : p + 5], F)
 
 
 def _ray_hits_cell(angle, cell, origin):

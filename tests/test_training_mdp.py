@@ -12,10 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from corridors import start_in_corridors
 from tiny import small_config
 
 from mars_jax import config as config_lib
-from mars_jax import dqn, maps, observations, replay
+from mars_jax import dqn, observations, replay
+from mars_jax.testing import reference
 
 N, STEPS = 8, 10
 TINY = dict(
@@ -45,94 +47,158 @@ SMALL = {**TINY, "size": 15, "max_rounds": 3}  # mazes end and are truncated wit
 
 def _replay_env(cfg, s0, actions):
     """Step the env by hand with the run's actions from its initial state: per step the obs
-    before the step, reward, info and the state after."""
+    before the step, reward, info, the state after and the state before."""
     env = dqn.make_env(cfg)
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     state, out = s0.env_state, []
     for t in range(actions.shape[0]):
         obs = jax.vmap(env.observe)(state)[:, 0]
+        before = state
         _, state, reward, _, info = step(
             jax.random.split(jax.random.key(0), N), state, actions[t], s0.env_params
         )
-        out.append((obs, reward, info, state))
+        out.append((obs, reward, info, state, before))
     return out
 
 
-def two_corridors():
-    """45x45: corridors on rows 22 and 40 joined by column 43, and a map that knows row 22 up
-    to column 30 with its side walls, so its only frontier cell, (22, 30), is 18 cells from an
-    agent at (22, 12): inside the window, but every move west of it ends in a dead end."""
-    truth = np.full((45, 45), maps.WALL, np.int8)
-    truth[22, 1:44] = truth[40, 1:44] = maps.FREE
-    truth[22:41, 43] = maps.FREE
-    known = np.full((45, 45), maps.UNKNOWN, np.int8)
-    known[21, 0:32] = known[23, 0:32] = maps.WALL
-    known[22, 0] = maps.WALL
-    known[22, 1:31] = maps.FREE
-    return truth, known
-
-
-def start_in_corridors(cfg, key):
-    """The run's initial state with every env (and every new maze) in ``two_corridors``, the
-    agents at (22, 3), where the frontier is off the window: every decision there is at a dead
-    end, and the first move (whatever it is) ends in one."""
-    env = dqn.make_env(cfg)
-    truth, known = two_corridors()
-    s0 = jax.jit(dqn.make_init(cfg))(key)
-    params = s0.env_params.replace(maze_bank=jnp.asarray(np.stack([truth] * 4)))
-
-    def one(k):
-        s = env.new_maze(k, params, jnp.asarray(truth), jnp.array([[22, 3]], jnp.int32))
-        agents = s.agents.replace(map=jnp.maximum(s.agents.map, jnp.asarray(known)[None]))
-        return env.with_plan(s.replace(agents=agents, swarm_map=jnp.maximum(s.swarm_map, jnp.asarray(known))))
-
-    state = jax.vmap(one)(jax.random.split(key, N))
-    obs = dqn._compact(cfg, jax.vmap(env.observe)(state)[:, 0])
-    return s0.replace(env_state=state, env_params=params, obs=obs)
-
-
-@pytest.fixture(scope="module", params=[False, True], ids=["paper-episodes", "charged"])
+@pytest.fixture(
+    scope="module",
+    params=[(False, False), (True, False), (True, True)],
+    ids=["paper-episodes", "charged", "charged-masked"],  # the last is the default config's path
+)
 def collected(request):
-    cfg = dqn.DQNConfig(**TINY, charge_relocation=request.param)
+    charge, masked = request.param
+    cfg = dqn.DQNConfig(**TINY, charge_relocation=charge, action_mask=masked)
     s0 = start_in_corridors(cfg, jax.random.key(1))
     assert bool(s0.env_state.plan.dead_end.all())
-    s1, _ = jax.jit(dqn.make_run(cfg, STEPS))(s0)
+    run = jax.jit(dqn.make_run(cfg, STEPS))
+    s1, _ = run(s0)
     data = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(STEPS, N, *x.shape[1:]), s1.buffer.data)
-    return cfg, s0, data, _replay_env(cfg, s0, jnp.asarray(data.action))
+    return cfg, s0, data, _replay_env(cfg, s0, jnp.asarray(data.action)), run
 
 
 def test_every_slot_holds_its_transition(collected):
-    cfg, s0, data, steps = collected
+    """Each slot is the transition the env made: obs, reward, s' (the final observation), the
+    discount (with the mask, 0 where s' has no frontier cluster: a dead end), the action masks
+    at s and s' (all ones unmasked) and the greedy planner's clusters there."""
+    cfg, s0, data, steps, _ = collected
     compact = lambda o: np.asarray(observations.compact(cfg.observation, o)["features"])  # noqa: E731
     seen = {"dead_end": 0, "truncated": 0, "maze_done": 0}
-    for t, (obs, reward, info, _) in enumerate(steps):
+    for t, (obs, reward, info, _, before) in enumerate(steps):
         np.testing.assert_array_equal(data.obs["features"][t], compact(obs), err_msg=f"t={t}")
         np.testing.assert_array_equal(data.reward[t], np.asarray(reward))
         terminated = np.asarray(info["terminated"])
-        np.testing.assert_allclose(data.discount[t], 0.9 * (1.0 - terminated), rtol=1e-6)
+        final_mask = np.asarray(info["final_mask"])
+        discount = 0.9 * (1.0 - terminated)
+        if cfg.action_mask:
+            discount = discount * final_mask.any(-1)
+        np.testing.assert_allclose(data.discount[t], discount, rtol=1e-6, err_msg=f"t={t}")
         np.testing.assert_array_equal(data.next_obs["features"][t], compact(info["final_observation"]))
-        assert (data.next_mask[t] == 2**25 - 1).all() and (data.mask[t] == 2**25 - 1).all()  # unmasked
+        frontier = np.asarray(before.plan.frontier[:, 0])
+        if cfg.action_mask:  # the masks at s and s', bit a for cluster a
+            bits = 1 << np.arange(25, dtype=np.uint64)
+            np.testing.assert_array_equal(data.mask[t], (frontier * bits).sum(-1), err_msg=f"t={t}")
+            np.testing.assert_array_equal(data.next_mask[t], (final_mask * bits).sum(-1))
+        else:
+            assert (data.next_mask[t] == 2**25 - 1).all() and (data.mask[t] == 2**25 - 1).all()
+        dead = np.asarray(before.plan.dead_end[:, 0])
+        greedy = np.asarray(before.plan.greedy_action[:, 0])
+        np.testing.assert_array_equal(data.expert[t], np.where(dead, -1, greedy), err_msg=f"t={t}")
+        np.testing.assert_array_equal(data.next_expert[t], np.asarray(info["final_greedy_action"]))
         for name in seen:
             seen[name] += int(np.asarray(info[name]).sum())
     assert all(v > 0 for v in seen.values()), seen  # each case was exercised
 
 
+def test_a_truncation_at_a_dead_end_bootstraps_only_unmasked(collected):
+    """``max_rounds`` 1 from the corridor start: every env's first decision is the last of its
+    maze. A move that ends at a dead end terminates in the paper's MDP (discount 0); charged,
+    the maze is truncated and s' is the dead end itself: worth gamma x Q(s') unmasked, and 0
+    with the mask (no frontier cluster to bootstrap from: ``final_mask`` is empty; masked, every
+    env is at a dead end, takes its own cluster and stays there). A move east that leaves the
+    dead end behind is truncated with a frontier ahead: gamma."""
+    cfg, s0, _, _, run = collected
+    s0 = s0.replace(env_params=s0.env_params.replace(max_rounds=1))
+    s1, _ = run(s0)
+    first = jax.tree_util.tree_map(lambda x: np.asarray(x)[:N], s1.buffer.data)
+    info = _replay_env(cfg, s0, jnp.asarray(first.action)[None])[0][2]
+    dead = np.asarray(info["dead_end"])
+    bootstraps = ~dead | (cfg.charge_relocation and not cfg.action_mask)
+    np.testing.assert_array_equal(first.discount, np.where(bootstraps, np.float32(0.9), 0.0))
+    assert dead.any()
+    np.testing.assert_array_equal(first.expert, -1)  # the start is a dead end
+    if cfg.action_mask:
+        assert dead.all() and (first.action == 12).all()
+        np.testing.assert_array_equal(first.mask, 0)
+        np.testing.assert_array_equal(first.next_mask, 0)
+
+
+def test_masked_actions_are_frontier_clusters_or_the_own_cluster(collected):
+    """Epsilon 1: with the mask every action is a uniform pick among the frontier clusters of
+    the state it was taken in, or the own cluster (12) at a dead end; the first decision of
+    every env is at a dead end."""
+    cfg, s0, data, steps, _ = collected
+    if not cfg.action_mask:
+        pytest.skip("the unmasked run explores among the feasible clusters")
+    picked = np.zeros(25, int)
+    for t, (*_, before) in enumerate(steps):
+        frontier = np.asarray(before.plan.frontier[:, 0])
+        action = data.action[t]
+        has_move = frontier.any(-1)
+        np.testing.assert_array_equal(action[~has_move], 12, err_msg=f"t={t}")
+        assert frontier[has_move, action[has_move]].all(), t
+        np.add.at(picked, action[has_move], 1)
+    assert (data.action[0] == 12).all()  # every env starts at a dead end
+    assert (picked > 0).sum() >= 2  # more than one cluster was drawn
+
+
+def test_expert_slots_follow_the_reference_planner(collected):
+    """``expert`` and ``next_expert`` against the NumPy reference planner on the states the run
+    went through: the greedy cluster at s (-1 at a dead end) and at s', which after a charged
+    relocation is the state the global planner walked the agent to (in the paper's MDP s' is
+    the dead end itself, whose expert is -1). Slots whose maze ended are not checked (their s'
+    is gone with the reset)."""
+    cfg, s0, data, steps, _ = collected
+
+    def greedy(state, e):
+        plan = reference.ReferencePlan(np.asarray(state.agents.map[e, 0]), np.asarray(state.agents.pos[e, 0]))
+        return -1 if plan.dead_end else plan.greedy_action
+
+    checked_relocated = 0
+    for t, (_, _, info, after, before) in enumerate(steps):
+        dead, done = np.asarray(info["dead_end"]), np.asarray(info["maze_done"])
+        for e in range(N):
+            assert data.expert[t, e] == greedy(before, e), (t, e)
+            if done[e]:
+                continue
+            if dead[e] and not cfg.charge_relocation:
+                assert data.next_expert[t, e] == -1, (t, e)
+            else:
+                assert data.next_expert[t, e] == greedy(after, e), (t, e)
+                checked_relocated += int(dead[e])
+    assert (data.expert[0] == -1).all()  # the start is a dead end
+    if cfg.charge_relocation:
+        assert checked_relocated > 0
+
+
 def test_dead_ends_truncations_and_new_mazes(collected):
-    cfg, s0, data, steps = collected
-    for t, (_, _, info, after) in enumerate(steps):
+    cfg, s0, data, steps, _ = collected
+    for t, (_, _, info, after, _) in enumerate(steps):
         dead, trunc, done = (np.asarray(info[k]) for k in ("dead_end", "truncated", "maze_done"))
         relocation = np.asarray(info["relocation_reward"])
         nxt = np.asarray(steps[t + 1][0]) if t + 1 < len(steps) else None
+        # With the mask, s' without a frontier cluster (a dead end) is worth 0 as a bootstrap.
+        moves = np.asarray(info["final_mask"]).any(-1) | (not cfg.action_mask)
         for e in range(N):
             if trunc[e]:  # a time limit bootstraps from the old maze's last state
-                assert data.discount[t, e] == np.float32(0.9) and np.asarray(after.round[e]) == 0
+                assert data.discount[t, e] == np.float32(0.9 * moves[e]) and np.asarray(after.round[e]) == 0
             if dead[e] and not cfg.charge_relocation:  # the paper's local episode ends there
                 assert data.discount[t, e] == 0.0 and bool(info["terminated"][e])
             if dead[e] and cfg.charge_relocation:  # the walk is charged and the maze goes on
                 base = float(info["new_squares"][e] - info["steps"][e])
                 assert float(data.reward[t, e]) == base + relocation[e]
                 if not done[e]:
-                    assert data.discount[t, e] == np.float32(0.9)
+                    assert data.discount[t, e] == np.float32(0.9 * moves[e])
                     if nxt is not None:  # s' is the next decision's observation
                         np.testing.assert_array_equal(
                             data.next_obs["features"][t, e], nxt[e].astype(np.float16)
@@ -174,7 +240,7 @@ def test_n_step_slots_are_built_from_the_one_step_ones():
 
 @pytest.mark.parametrize("masked", [False, True])
 def test_loss_uses_online_argmax_and_target_value(masked, collected):
-    cfg, _, data, _ = collected
+    cfg, _, data, _, _ = collected
     cfg = dataclasses.replace(cfg, action_mask=masked, demo_weight=0.0)
     batch = jax.tree_util.tree_map(lambda x: jnp.asarray(x.reshape(-1, *x.shape[2:])[:16]), data)
     # Random next-state masks (each with its first action), so that masking changes the argmax.
