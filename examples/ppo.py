@@ -14,7 +14,8 @@ planner on unseen mazes. With ``--gymnax`` the rollouts go through ``GymnaxExplo
 mask is read from the state it returns, as any gymnax user would).
 
 ``make_train(config)`` returns a pure ``train(key) -> (runner_state, metrics)``: every update
-collects ``num_steps`` steps of ``num_envs`` envs in one ``lax.scan``, computes GAE and runs
+collects ``num_steps`` steps of ``num_envs`` envs in one ``lax.scan``, computes GAE (``gae``: a
+truncation bootstraps from the value of the state it reached, a termination does not) and runs
 ``update_epochs`` epochs of clipped-PPO minibatch updates, all under ``jit``. The script runs the
 same update in jitted chunks so it can print progress, then writes ``--out``/``metrics.json``,
 ``learning_curve.png`` and ``eval.json``.
@@ -102,11 +103,51 @@ class Transition(NamedTuple):
     mask: jax.Array
     action: jax.Array
     log_prob: jax.Array
-    value: jax.Array
+    value: jax.Array  # V(s)
     reward: jax.Array
-    done: jax.Array
+    next_value: jax.Array  # V(s'), s' the state the step reached (``info["final_observation"]``)
+    terminated: jax.Array  # s' is terminal: worth 0
+    done: jax.Array  # the episode ended (terminated or truncated): the advantages stop here
     maze_done: jax.Array
     maze_return: jax.Array
+
+
+def gae(traj: Transition, gamma: float, gae_lambda: float, reward_scale: float = 1.0):
+    """Generalised advantage estimates and value targets, float32[T, ...] each, of a trajectory
+    (leading axis time, ``traj.reward`` scaled by ``reward_scale``).
+
+        delta_t = r_t + gamma (1 - terminated_t) V(s'_t) - V(s_t)
+        A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}
+
+    A truncation (the round limit) is not a terminal state: it bootstraps from the value of the
+    state it reached, ``V(s'_t)``, the env's ``final_observation`` (the next observation is the
+    new maze's first), and only the recursion stops there. A termination bootstraps nothing."""
+
+    def body(advantage, t):
+        not_terminal = 1.0 - t.terminated.astype(jnp.float32)
+        delta = reward_scale * t.reward + gamma * not_terminal * t.next_value - t.value
+        advantage = delta + gamma * gae_lambda * (1.0 - t.done.astype(jnp.float32)) * advantage
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(body, jnp.zeros_like(traj.value[0]), traj, reverse=True)
+    return advantages, advantages + traj.value
+
+
+def ppo_loss(apply_fn, params, batch: Transition, advantages, targets, clip_eps, vf_coef, ent_coef):
+    """Clipped PPO: ``(loss, (actor, critic, entropy))`` of a minibatch. ``apply_fn(params, obs)``
+    gives (logits, value); the logits are masked to the frontier clusters, the advantages
+    normalised over the minibatch, the value loss clipped around the collected values."""
+    logits, value = apply_fn(params, batch.obs)
+    logp_all = jax.nn.log_softmax(masked_logits(logits, batch.mask))
+    log_prob = jnp.take_along_axis(logp_all, batch.action[:, None], axis=-1)[:, 0]
+    ratio = jnp.exp(log_prob - batch.log_prob)
+    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    actor = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip_eps, 1 + clip_eps) * adv).mean()
+    v_clipped = batch.value + jnp.clip(value - batch.value, -clip_eps, clip_eps)
+    critic = 0.5 * jnp.maximum((value - targets) ** 2, (v_clipped - targets) ** 2).mean()
+    probs = jnp.exp(logp_all)
+    entropy = -jnp.sum(jnp.where(probs > 0, probs * logp_all, 0.0), axis=-1).mean()
+    return actor + vf_coef * critic - ent_coef * entropy, (actor, critic, entropy)
 
 
 class RunnerState(NamedTuple):
@@ -167,42 +208,21 @@ def make_train(config: PPOConfig):
         obs2, env_state, reward, done, info = jax.vmap(env_step)(
             jax.random.split(k_step, config.num_envs), env_state, action
         )
+        _, next_value = network.apply(params, info["final_observation"])  # V(s'), before any reset
         t = Transition(
-            obs, mask, action, log_prob, value, reward, done, info["maze_done"], info["metrics"].reward[:, 0]
-        )
+            obs, mask, action, log_prob, value, reward, next_value, info["terminated"], done,
+            info["maze_done"], info["metrics"].reward[:, 0],
+        )  # fmt: skip
         return runner._replace(env_state=env_state, obs=obs2, key=key), t
 
-    def gae(traj: Transition, last_value: jax.Array) -> tuple[jax.Array, jax.Array]:
-        def body(carry, t):
-            advantage, next_value = carry
-            not_done = 1.0 - t.done.astype(jnp.float32)
-            delta = config.reward_scale * t.reward + config.gamma * next_value * not_done - t.value
-            advantage = delta + config.gamma * config.gae_lambda * not_done * advantage
-            return (advantage, t.value), advantage
-
-        _, advantages = jax.lax.scan(body, (jnp.zeros_like(last_value), last_value), traj, reverse=True)
-        return advantages, advantages + traj.value
-
     def loss_fn(params, batch: Transition, advantages, targets):
-        logits, value = network.apply(params, batch.obs)
-        logp_all = jax.nn.log_softmax(masked_logits(logits, batch.mask))
-        log_prob = jnp.take_along_axis(logp_all, batch.action[:, None], axis=-1)[:, 0]
-        ratio = jnp.exp(log_prob - batch.log_prob)
-        adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-        actor = -jnp.minimum(
-            ratio * adv, jnp.clip(ratio, 1 - config.clip_eps, 1 + config.clip_eps) * adv
-        ).mean()
-        v_clipped = batch.value + jnp.clip(value - batch.value, -config.clip_eps, config.clip_eps)
-        critic = 0.5 * jnp.maximum((value - targets) ** 2, (v_clipped - targets) ** 2).mean()
-        probs = jnp.exp(logp_all)
-        entropy = -jnp.sum(jnp.where(probs > 0, probs * logp_all, 0.0), axis=-1).mean()
-        return actor + config.vf_coef * critic - config.ent_coef * entropy, (actor, critic, entropy)
+        c = config
+        return ppo_loss(network.apply, params, batch, advantages, targets, c.clip_eps, c.vf_coef, c.ent_coef)
 
     def update(runner: RunnerState, _=None):
         runner, traj = jax.lax.scan(collect, runner, None, config.num_steps)
         (params, opt_state), key = runner.train_state, runner.key
-        _, last_value = network.apply(params, runner.obs)
-        advantages, targets = gae(traj, last_value)
+        advantages, targets = gae(traj, config.gamma, config.gae_lambda, config.reward_scale)
 
         def epoch(carry, k):
             params, opt_state = carry
