@@ -269,9 +269,7 @@ def ppo_policy(config: PPOConfig, params: Any, env: SwarmEnv) -> policies.Policy
 
     def policy(obs: jax.Array, state) -> jax.Array:
         logits, _ = network.apply(params, obs)
-        mask = env.frontier_mask(state)
-        best = jnp.argmax(masked_logits(logits, mask), axis=-1).astype(jnp.int32)
-        return jnp.where(mask.any(-1), best, GREEDY)
+        return policies.masked_argmax(logits, env.frontier_mask(state), GREEDY)
 
     return policy
 
@@ -283,7 +281,7 @@ def score(config: PPOConfig, params: Any, key: jax.Array, episodes: int) -> dict
     systems = {
         "greedy-1": (one, policies.greedy_policy),
         "ppo-1": (one, ppo_policy(config, params, one)),
-        "own-cluster-1": (one, policies.own_cluster),
+        "own-cluster-1": (one, policies.own_cluster(one)),
     }
     res = evaluation.run_systems(systems, key, episodes, EnvParams(max_rounds=40 * config.size))
     out = {f"{k}/reward": float(np.mean(v["reward"])) for k, v in res.items()}

@@ -1,8 +1,9 @@
-"""Run configurations: YAML files of ``DQNConfig`` keys, plus ``key=value`` overrides.
+"""Run configurations: ``DQNConfig`` (every key a training run depends on, range-checked by
+``check_config``), YAML files of its keys, plus ``key=value`` overrides.
 
-Every key is checked: unknown keys name the closest valid one, values are converted to the
-key's type (``"3e-4"`` for a float, ``"[16, 32]"`` for a tuple) and range-checked by
-``DQNConfig``. Problems raise ``ConfigError`` with a one-line message.
+Every key of a file or an override is checked: unknown keys name the closest valid one, values
+are converted to the key's type (``"3e-4"`` for a float, ``"[16, 32]"`` for a tuple) and
+range-checked by ``DQNConfig``. Problems raise ``ConfigError`` with a one-line message.
 """
 
 from __future__ import annotations
@@ -12,10 +13,235 @@ import difflib
 from pathlib import Path
 from typing import Any
 
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
 import yaml
 
+from mars_jax import networks, observations
 from mars_jax.cli import UsageError
-from mars_jax.dqn import DQNConfig
+from mars_jax.env import ExplorationEnv
+from mars_jax.maze import MIN_SIZE
+from mars_jax.types import EnvConfig, EnvParams
+
+# The run's keys that are EnvConfig and EnvParams fields (``DQNConfig.env_config`` / ``env_params``).
+ENV_CONFIG_KEYS = ("size", "width", "thickness", "observation")
+ENV_PARAMS_KEYS = ("coverage", "max_rounds", "loop_fraction", "idle_reward", "charge_relocation")
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """Everything a training run depends on (the YAML files in ``configs/`` set these keys).
+
+    Counts: ``total_steps`` env transitions in all (``num_envs`` per batched env step);
+    ``epsilon_decay_steps`` env transitions of linear decay; ``learning_starts`` transitions in
+    the buffer before the first gradient step; ``target_period`` gradient steps between target
+    updates. A random (epsilon) action is drawn among the feasible clusters with probability
+    ``explore_feasible`` and among all clusters otherwise (0 is the paper's plain epsilon-greedy).
+    ``reward_scale`` multiplies rewards in the loss only (logged returns are unscaled).
+    ``idle_reward`` is the training reward of a move of 0 steps (the goal is the agent's own
+    cell; ``EnvParams.idle_reward``; 0 is the SPEC's literal Eq. 1).
+    ``stagger`` starts each env's round counter at a random point below ``max_rounds``, so the
+    first mazes end at different times instead of all together. Every ``eval_every`` iterations
+    (0: never) ``train.py`` plays rl-1 (with the fallbacks) on ``eval_episodes`` validation mazes
+    and exports the best parameters so far (model selection; the test mazes are other ones).
+
+    What the paper leaves open, as options (``configs/paper.yaml`` keeps the paper's choice):
+    ``observation`` (``EnvConfig.observation``: ``"map"``, ``"distance"``, ``"features"``);
+    ``action_mask``: act, explore and take the target's argmax among the clusters whose goal
+    is a frontier cell only (``ExplorationEnv.frontier_mask``; the next state's mask is stored
+    in the replay; a state with an empty mask, a dead end, is worth 0 as a bootstrap);
+    ``charge_relocation`` (``EnvParams.charge_relocation``); ``n_step``: n-step returns
+    (gamma^k-discounted rewards up to n transitions or the episode's end, then the Double DQN
+    bootstrap); ``bootstrap``: ``"argmax"`` (Double DQN) or ``"greedy"`` (the target takes the
+    greedy planner's cluster at s': the Q-function of the greedy planner, whose argmax is one
+    step of policy improvement over it); ``q_network``: ``"cnn"`` (the paper's) or
+    ``"cluster"``; ``demo_weight`` ->
+    ``demo_weight_end`` (linear over ``demo_decay_steps`` transitions): the weight of DQfD's
+    large-margin loss ``max_a [Q(s, a) + demo_margin * (a != a_E)] - Q(s, a_E)`` toward the
+    greedy local planner's cluster a_E at every sampled state (0: none).
+    """
+
+    # environment (defaults of EnvConfig's and EnvParams' fields are theirs: ENV_CONFIG_KEYS,
+    # ENV_PARAMS_KEYS; the training MDP's round limit is shorter than EnvParams' 2000)
+    size: int = EnvConfig.size
+    width: int = EnvConfig.width
+    thickness: int = EnvConfig.thickness
+    loop_fraction: float = EnvParams.loop_fraction
+    coverage: float = EnvParams.coverage
+    max_rounds: int = 500
+    maze_bank: int = 1024
+    idle_reward: float = EnvParams.idle_reward
+    charge_relocation: bool = EnvParams.charge_relocation
+    observation: str = EnvConfig.observation
+    action_mask: bool = False
+    # run length and batching
+    num_envs: int = 512
+    total_steps: int = 1_000_000
+    env_steps_per_iter: int = 1
+    grad_steps_per_iter: int = 2
+    batch_size: int = 256
+    buffer_size: int = 65_536
+    learning_starts: int = 8_192
+    # learning
+    learning_rate: float = 3e-4
+    max_grad_norm: float = 10.0
+    gamma: float = 0.9
+    n_step: int = 1
+    bootstrap: str = "argmax"
+    reward_scale: float = 0.1
+    huber_delta: float = 1.0
+    tau: float = 1.0
+    target_period: int = 200
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.05
+    epsilon_decay_steps: int = 400_000
+    explore_feasible: float = 0.5
+    stagger: bool = True
+    # demonstrations (DQfD's large-margin loss toward the greedy local planner's choice)
+    demo_weight: float = 0.0
+    demo_weight_end: float = 0.0
+    demo_decay_steps: int = 0
+    demo_margin: float = 0.8
+    # network
+    q_network: str = "cnn"
+    features: tuple[int, ...] = (16, 32)
+    strides: tuple[int, ...] = (1, 2)
+    hidden: int = 0
+    conv: str = "im2col"
+    cluster_width: int = 32
+    cluster_layers: int = 2
+    dueling: bool = True
+    layer_norm: bool = True
+    # host loop (train.py)
+    seed: int = 0
+    log_every: int = 20
+    checkpoint_every: int = 100
+    eval_every: int = 0
+    eval_episodes: int = 32
+
+    def __post_init__(self):
+        for name in ("features", "strides"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+        check_config(self)
+
+    @property
+    def steps_per_iter(self) -> int:
+        return self.num_envs * self.env_steps_per_iter
+
+    @property
+    def num_iterations(self) -> int:
+        return max(1, self.total_steps // self.steps_per_iter)
+
+    def env_config(self, train: bool = True, num_agents: int = 1, **readings) -> EnvConfig:
+        """The environment this config trains in (``ENV_CONFIG_KEYS``; with ``train=False``,
+        ``num_agents`` and the swarm rules' ``readings``, the one it is evaluated in)."""
+        keys = {k: getattr(self, k) for k in ENV_CONFIG_KEYS}
+        return EnvConfig(**keys, num_agents=num_agents, train=train, **readings)
+
+    def env_params(self, params: EnvParams | None = None) -> EnvParams:
+        """``params`` (default ``EnvParams()``) with this run's ``ENV_PARAMS_KEYS`` (coverage,
+        round limit, loops, idle and relocation rewards)."""
+        return (params or EnvParams()).replace(**{k: getattr(self, k) for k in ENV_PARAMS_KEYS})
+
+    def network(self) -> nn.Module:
+        """The Q-network (``q_network``): ``"cnn"`` the paper's (``features``, ``strides``,
+        ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one (``cluster_width``,
+        ``cluster_layers``, ``dueling``, ``layer_norm``)."""
+        env = self.env_config()
+        reads = dict(num_actions=env.num_actions, observation=self.observation, path_bound=env.path_bound)
+        if self.q_network == "cluster":
+            return networks.ClusterQNetwork(
+                width=self.cluster_width,
+                layers=self.cluster_layers,
+                dueling=self.dueling,
+                layer_norm=self.layer_norm,
+                **reads,
+            )
+        return networks.QNetwork(
+            features=self.features,
+            strides=self.strides,
+            hidden=self.hidden,
+            implementation=self.conv,
+            **reads,
+        )
+
+    def init_params(self, key: jax.Array) -> Any:
+        """The network's parameters at initialisation from ``key`` (built on one observation of
+        the environment it trains in, ``ExplorationEnv.observation_space``)."""
+        space = ExplorationEnv(self.env_config()).observation_space()
+        return self.network().init(key, jnp.zeros((1, *space.shape), space.dtype))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+
+Q_NETWORKS = ("cnn", "cluster")
+BOOTSTRAPS = ("argmax", "greedy")
+
+
+def check_config(c: DQNConfig) -> None:
+    """Raise ``ValueError`` naming the first key whose value is out of range."""
+    positive = (
+        "num_envs total_steps env_steps_per_iter batch_size buffer_size maze_bank max_rounds "
+        "target_period log_every checkpoint_every width thickness eval_episodes n_step cluster_width"
+    ).split()
+    for name in positive:
+        v = getattr(c, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    non_negative = (
+        "grad_steps_per_iter learning_starts epsilon_decay_steps hidden seed eval_every demo_decay_steps "
+        "cluster_layers"
+    ).split()
+    for name in non_negative:
+        v = getattr(c, name)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+    if not isinstance(c.size, int) or c.size < MIN_SIZE:
+        raise ValueError(f"size must be an integer >= {MIN_SIZE}, got {c.size!r}")
+    ranges = {
+        "loop_fraction": (0.0, 1.0),
+        "coverage": (0.0, 1.0),
+        "gamma": (0.0, 1.0),
+        "tau": (0.0, 1.0),
+        "epsilon_start": (0.0, 1.0),
+        "epsilon_end": (0.0, 1.0),
+        "explore_feasible": (0.0, 1.0),
+        "idle_reward": (-1000.0, 0.0),
+        "demo_weight": (0.0, 1000.0),
+        "demo_weight_end": (0.0, 1000.0),
+        "demo_margin": (0.0, 1000.0),
+    }
+    for name, (lo, hi) in ranges.items():
+        v = getattr(c, name)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not lo <= v <= hi:
+            raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {v!r}")
+    for name in ("learning_rate", "max_grad_norm", "reward_scale", "huber_delta"):
+        v = getattr(c, name)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
+            raise ValueError(f"{name} must be a positive number, got {v!r}")
+    if c.tau == 0:
+        raise ValueError("tau must be in (0, 1], got 0 (the target would never move)")
+    if c.num_envs > c.buffer_size:
+        raise ValueError(f"buffer_size ({c.buffer_size}) must hold one batch of num_envs ({c.num_envs})")
+    if len(c.features) != len(c.strides) or not c.features:
+        raise ValueError(f"features {c.features} and strides {c.strides} need the same, non-zero length")
+    if any(not isinstance(f, int) or f < 1 for f in c.features + c.strides):
+        raise ValueError(f"features and strides must be positive integers, got {c.features}, {c.strides}")
+    if c.conv not in networks.IMPLEMENTATIONS:
+        raise ValueError(f"conv must be one of {networks.IMPLEMENTATIONS}, got {c.conv!r}")
+    if c.q_network not in Q_NETWORKS:
+        raise ValueError(f"q_network must be one of {Q_NETWORKS}, got {c.q_network!r}")
+    if c.q_network == "cnn" and not observations.kind(c.observation).spatial:
+        raise ValueError(f"q_network cnn needs a map observation; {c.observation} need q_network: cluster")
+    if c.bootstrap not in BOOTSTRAPS:
+        raise ValueError(f"bootstrap must be one of {BOOTSTRAPS}, got {c.bootstrap!r}")
+    if c.n_step > 64:
+        raise ValueError(f"n_step must be at most 64, got {c.n_step}")
+    c.env_config()  # the environment's own checks (maze geometry, the observation kind)
+
 
 FIELDS = {f.name: f for f in dataclasses.fields(DQNConfig)}
 

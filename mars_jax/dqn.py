@@ -27,241 +27,18 @@ from collections.abc import Callable
 from typing import Any
 
 import chex
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 from jax.sharding import Mesh
 
-from mars_jax import networks, observations, replay, sharding
+from mars_jax import observations, policies, replay, sharding
+from mars_jax.config import BOOTSTRAPS, Q_NETWORKS, DQNConfig, check_config
 from mars_jax.env import ExplorationEnv
-from mars_jax.maze import MIN_SIZE
-from mars_jax.types import EnvConfig, EnvParams, EnvState
+from mars_jax.types import EnvParams, EnvState
 
-
-@dataclasses.dataclass(frozen=True)
-class DQNConfig:
-    """Everything a training run depends on (the YAML files in ``configs/`` set these keys).
-
-    Counts: ``total_steps`` env transitions in all (``num_envs`` per batched env step);
-    ``epsilon_decay_steps`` env transitions of linear decay; ``learning_starts`` transitions in
-    the buffer before the first gradient step; ``target_period`` gradient steps between target
-    updates. A random (epsilon) action is drawn among the feasible clusters with probability
-    ``explore_feasible`` and among all clusters otherwise (0 is the paper's plain epsilon-greedy).
-    ``reward_scale`` multiplies rewards in the loss only (logged returns are unscaled).
-    ``idle_reward`` is the training reward of a move of 0 steps (the goal is the agent's own
-    cell; ``EnvParams.idle_reward``; 0 is the SPEC's literal Eq. 1).
-    ``stagger`` starts each env's round counter at a random point below ``max_rounds``, so the
-    first mazes end at different times instead of all together. Every ``eval_every`` iterations
-    (0: never) ``train.py`` plays rl-1 (with the fallbacks) on ``eval_episodes`` validation mazes
-    and exports the best parameters so far (model selection; the test mazes are other ones).
-
-    What the paper leaves open, as options (``configs/paper.yaml`` keeps the paper's choice):
-    ``observation`` (``EnvConfig.observation``: ``"map"``, ``"distance"``, ``"features"``);
-    ``action_mask``: act, explore and take the target's argmax among the clusters whose goal
-    is a frontier cell only (``ExplorationEnv.frontier_mask``; the next state's mask is stored
-    in the replay; a state with an empty mask, a dead end, is worth 0 as a bootstrap);
-    ``charge_relocation`` (``EnvParams.charge_relocation``); ``n_step``: n-step returns
-    (gamma^k-discounted rewards up to n transitions or the episode's end, then the Double DQN
-    bootstrap); ``bootstrap``: ``"argmax"`` (Double DQN) or ``"greedy"`` (the target takes the
-    greedy planner's cluster at s': the Q-function of the greedy planner, whose argmax is one
-    step of policy improvement over it); ``q_network``: ``"cnn"`` (the paper's) or
-    ``"cluster"``; ``demo_weight`` ->
-    ``demo_weight_end`` (linear over ``demo_decay_steps`` transitions): the weight of DQfD's
-    large-margin loss ``max_a [Q(s, a) + demo_margin * (a != a_E)] - Q(s, a_E)`` toward the
-    greedy local planner's cluster a_E at every sampled state (0: none).
-    """
-
-    # environment
-    size: int = 50
-    width: int = 1
-    thickness: int = 1
-    loop_fraction: float = 0.0
-    coverage: float = 0.8
-    max_rounds: int = 500
-    maze_bank: int = 1024
-    idle_reward: float = 0.0
-    charge_relocation: bool = False
-    observation: str = "map"
-    action_mask: bool = False
-    # run length and batching
-    num_envs: int = 512
-    total_steps: int = 1_000_000
-    env_steps_per_iter: int = 1
-    grad_steps_per_iter: int = 2
-    batch_size: int = 256
-    buffer_size: int = 65_536
-    learning_starts: int = 8_192
-    # learning
-    learning_rate: float = 3e-4
-    max_grad_norm: float = 10.0
-    gamma: float = 0.9
-    n_step: int = 1
-    bootstrap: str = "argmax"
-    reward_scale: float = 0.1
-    huber_delta: float = 1.0
-    tau: float = 1.0
-    target_period: int = 200
-    epsilon_start: float = 1.0
-    epsilon_end: float = 0.05
-    epsilon_decay_steps: int = 400_000
-    explore_feasible: float = 0.5
-    stagger: bool = True
-    # demonstrations (DQfD's large-margin loss toward the greedy local planner's choice)
-    demo_weight: float = 0.0
-    demo_weight_end: float = 0.0
-    demo_decay_steps: int = 0
-    demo_margin: float = 0.8
-    # network
-    q_network: str = "cnn"
-    features: tuple[int, ...] = (16, 32)
-    strides: tuple[int, ...] = (1, 2)
-    hidden: int = 0
-    conv: str = "im2col"
-    cluster_width: int = 32
-    cluster_layers: int = 2
-    dueling: bool = True
-    layer_norm: bool = True
-    # host loop (train.py)
-    seed: int = 0
-    log_every: int = 20
-    checkpoint_every: int = 100
-    eval_every: int = 0
-    eval_episodes: int = 32
-
-    def __post_init__(self):
-        for name in ("features", "strides"):
-            object.__setattr__(self, name, tuple(getattr(self, name)))
-        check_config(self)
-
-    @property
-    def steps_per_iter(self) -> int:
-        return self.num_envs * self.env_steps_per_iter
-
-    @property
-    def num_iterations(self) -> int:
-        return max(1, self.total_steps // self.steps_per_iter)
-
-    def env_config(self, train: bool = True, num_agents: int = 1) -> EnvConfig:
-        """The environment this config trains in (or, with ``train=False``, is evaluated in)."""
-        return EnvConfig(
-            size=self.size,
-            width=self.width,
-            thickness=self.thickness,
-            num_agents=num_agents,
-            train=train,
-            observation=self.observation,
-        )
-
-    def env_params(self, params: EnvParams | None = None) -> EnvParams:
-        """The training MDP's ``EnvParams`` (coverage, round limit, idle and relocation rewards)."""
-        return (params or EnvParams()).replace(
-            coverage=self.coverage,
-            max_rounds=self.max_rounds,
-            loop_fraction=self.loop_fraction,
-            idle_reward=self.idle_reward,
-            charge_relocation=self.charge_relocation,
-        )
-
-    def network(self) -> nn.Module:
-        """The Q-network (``q_network``): ``"cnn"`` the paper's (``features``, ``strides``,
-        ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one (``cluster_width``,
-        ``cluster_layers``, ``dueling``, ``layer_norm``)."""
-        env = self.env_config()
-        reads = dict(num_actions=env.num_actions, observation=self.observation, path_bound=env.path_bound)
-        if self.q_network == "cluster":
-            return networks.ClusterQNetwork(
-                width=self.cluster_width,
-                layers=self.cluster_layers,
-                dueling=self.dueling,
-                layer_norm=self.layer_norm,
-                **reads,
-            )
-        return networks.QNetwork(
-            features=self.features,
-            strides=self.strides,
-            hidden=self.hidden,
-            implementation=self.conv,
-            **reads,
-        )
-
-    def init_params(self, key: jax.Array) -> Any:
-        """The network's parameters at initialisation from ``key`` (built on one observation of
-        the environment it trains in, ``ExplorationEnv.observation_space``)."""
-        space = make_env(self).observation_space()
-        return self.network().init(key, jnp.zeros((1, *space.shape), space.dtype))
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
-
-
-Q_NETWORKS = ("cnn", "cluster")
-BOOTSTRAPS = ("argmax", "greedy")
-
-
-def check_config(c: DQNConfig) -> None:
-    """Raise ``ValueError`` naming the first key whose value is out of range."""
-    positive = (
-        "num_envs total_steps env_steps_per_iter batch_size buffer_size maze_bank max_rounds "
-        "target_period log_every checkpoint_every width thickness eval_episodes n_step cluster_width"
-    ).split()
-    for name in positive:
-        v = getattr(c, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-            raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    non_negative = (
-        "grad_steps_per_iter learning_starts epsilon_decay_steps hidden seed eval_every demo_decay_steps "
-        "cluster_layers"
-    ).split()
-    for name in non_negative:
-        v = getattr(c, name)
-        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-            raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
-    if not isinstance(c.size, int) or c.size < MIN_SIZE:
-        raise ValueError(f"size must be an integer >= {MIN_SIZE}, got {c.size!r}")
-    ranges = {
-        "loop_fraction": (0.0, 1.0),
-        "coverage": (0.0, 1.0),
-        "gamma": (0.0, 1.0),
-        "tau": (0.0, 1.0),
-        "epsilon_start": (0.0, 1.0),
-        "epsilon_end": (0.0, 1.0),
-        "explore_feasible": (0.0, 1.0),
-        "idle_reward": (-1000.0, 0.0),
-        "demo_weight": (0.0, 1000.0),
-        "demo_weight_end": (0.0, 1000.0),
-        "demo_margin": (0.0, 1000.0),
-    }
-    for name, (lo, hi) in ranges.items():
-        v = getattr(c, name)
-        if not isinstance(v, int | float) or isinstance(v, bool) or not lo <= v <= hi:
-            raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {v!r}")
-    for name in ("learning_rate", "max_grad_norm", "reward_scale", "huber_delta"):
-        v = getattr(c, name)
-        if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
-            raise ValueError(f"{name} must be a positive number, got {v!r}")
-    if c.tau == 0:
-        raise ValueError("tau must be in (0, 1], got 0 (the target would never move)")
-    if c.num_envs > c.buffer_size:
-        raise ValueError(f"buffer_size ({c.buffer_size}) must hold one batch of num_envs ({c.num_envs})")
-    if len(c.features) != len(c.strides) or not c.features:
-        raise ValueError(f"features {c.features} and strides {c.strides} need the same, non-zero length")
-    if any(not isinstance(f, int) or f < 1 for f in c.features + c.strides):
-        raise ValueError(f"features and strides must be positive integers, got {c.features}, {c.strides}")
-    if c.conv not in networks.IMPLEMENTATIONS:
-        raise ValueError(f"conv must be one of {networks.IMPLEMENTATIONS}, got {c.conv!r}")
-    if c.q_network not in Q_NETWORKS:
-        raise ValueError(f"q_network must be one of {Q_NETWORKS}, got {c.q_network!r}")
-    observations.check_kind(c.observation)
-    if c.q_network == "cnn" and c.observation == "features":
-        raise ValueError("q_network cnn needs a map observation; features need q_network: cluster")
-    if c.bootstrap not in BOOTSTRAPS:
-        raise ValueError(f"bootstrap must be one of {BOOTSTRAPS}, got {c.bootstrap!r}")
-    if c.n_step > 64:
-        raise ValueError(f"n_step must be at most 64, got {c.n_step}")
-    EnvConfig(size=c.size, width=c.width, thickness=c.thickness)  # maze geometry checks
+__all__ = ["BOOTSTRAPS", "Q_NETWORKS", "DQNConfig", "check_config"]  # their home is mars_jax.config
 
 
 @struct.dataclass
@@ -284,9 +61,6 @@ class RunnerState:
     grad_steps: chex.Array  # int32
 
 
-CENTRE = 12  # the agent's own cluster: what a masked policy picks when its mask is empty
-
-
 def epsilon_schedule(config: DQNConfig) -> optax.Schedule:
     """Exploration rate as a function of env transitions collected."""
     return optax.linear_schedule(config.epsilon_start, config.epsilon_end, max(config.epsilon_decay_steps, 1))
@@ -301,14 +75,6 @@ def optimizer(config: DQNConfig) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
 
 
-def masked_argmax(q: jax.Array, mask: jax.Array | None) -> jax.Array:
-    """int32[...]: argmax of q[..., A] over the actions where ``mask`` (bool[..., A]) holds
-    (the first of ties; 0 where the mask is empty; every action when ``mask`` is None)."""
-    if mask is None:
-        return jnp.argmax(q, axis=-1).astype(jnp.int32)
-    return jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1).astype(jnp.int32)
-
-
 def double_dqn_targets(
     reward: jax.Array,
     discount: jax.Array,
@@ -321,7 +87,7 @@ def double_dqn_targets(
 
     ``discount`` is gamma^m (1 - terminal) for an m-step return (gamma (1 - terminal) for one
     step); ``next_mask`` bool[B, A] limits the argmax (None: every action)."""
-    best = masked_argmax(q_next_online, next_mask)
+    best = policies.masked_argmax(q_next_online, next_mask, 0)  # (an empty mask bootstraps nothing)
     bootstrap = jnp.take_along_axis(q_next_target, best[:, None], axis=-1)[:, 0]
     return reward_scale * reward + discount * bootstrap
 
@@ -403,20 +169,22 @@ def select_actions(
     ``q`` float32[n, A] are the online network's values, ``frontier`` / ``feasible`` bool[n, A]
     the local plan's masks, ``eps`` the exploration rate and ``keys`` four PRNG keys (explore
     or not, uniform action, masked action, feasible or uniform). ``best`` is the greedy choice:
-    with ``action_mask`` the argmax among the frontier clusters (``CENTRE`` where there is none:
-    a dead end), else the plain argmax. With probability ``eps`` an env explores instead: with
-    ``action_mask`` a uniform frontier cluster (``CENTRE`` at a dead end); without, a uniform
+    with ``action_mask`` the argmax among the frontier clusters (the agent's own cluster,
+    ``EnvConfig.own_cluster``, where there is none: a dead end), else the plain argmax. With
+    probability ``eps`` an env explores instead: with ``action_mask`` a uniform frontier cluster
+    (the own cluster at a dead end); without, a uniform
     feasible cluster with probability ``explore_feasible`` and a uniform one otherwise."""
     k_explore, k_random, k_feasible, k_kind = keys
     n, a_dim = q.shape
+    own = config.env_config().own_cluster
     has_move = frontier.any(-1)
     explore = jax.random.uniform(k_explore, (n,)) < eps
     random_action = jax.random.randint(k_random, (n,), 0, a_dim)
     if config.action_mask:
         logits = jnp.where(frontier, 0.0, -jnp.inf)
         pick = jax.random.categorical(k_feasible, jnp.where(has_move[:, None], logits, 0.0))
-        random_action = jnp.where(has_move, pick, CENTRE)
-        best = jnp.where(has_move, masked_argmax(q, frontier), CENTRE)
+        random_action = jnp.where(has_move, pick, own)
+        best = policies.masked_argmax(q, frontier, own)
     else:
         if config.explore_feasible > 0:
             logits = jnp.where(feasible, 0.0, -jnp.inf)
@@ -427,6 +195,71 @@ def select_actions(
             random_action = jnp.where(pick_feasible, feasible_action, random_action)
         best = jnp.argmax(q, -1)
     return jnp.where(explore, random_action, best).astype(jnp.int32), best.astype(jnp.int32)
+
+
+def one_step_transition(
+    config: DQNConfig, obs: Any, plan: Any, action: jax.Array, reward: jax.Array, info: dict
+) -> replay.Transition:
+    """The replay's one-step transitions of a batched env step: ``obs`` (compact) and ``plan``
+    (each env's ``LocalPlan``, leading axis num_envs) are s's; ``info`` is the step's. The
+    discount is gamma (1 - terminated), and with ``action_mask`` 0 where s' has no frontier
+    cluster (a dead end is worth 0 as a bootstrap); the masks are all ones unmasked; the
+    experts are the greedy planner's clusters at s and s' (-1 at a dead end)."""
+    discount = config.gamma * (1.0 - info["terminated"].astype(jnp.float32))
+    a_dim = plan.frontier.shape[-1]
+    if config.action_mask:
+        discount = discount * info["final_mask"].any(-1)
+        mask, next_mask = replay.pack_mask(plan.frontier), replay.pack_mask(info["final_mask"])
+    else:
+        mask = next_mask = jnp.full(action.shape, replay.pack_mask(jnp.ones(a_dim, bool)))
+    return replay.Transition(
+        obs=obs,
+        action=action,
+        reward=reward,
+        discount=discount,
+        next_obs=_compact(config, info["final_observation"]),
+        next_mask=next_mask,
+        mask=mask,
+        expert=jnp.where(plan.dead_end, -1, plan.greedy_action).astype(jnp.int32),
+        next_expert=info["final_greedy_action"].astype(jnp.int32),
+    )
+
+
+def fold_window(
+    config: DQNConfig,
+    one_step: replay.Transition,
+    end: jax.Array,
+    pending: replay.Transition,
+    pending_end: jax.Array,
+) -> tuple[replay.Transition, replay.Transition, jax.Array]:
+    """(the transition to store, the new pending window, its ends): with ``n_step`` 1 the one-
+    step transition itself; else the ``n_step_transition`` of the envs' last n - 1 one-step
+    transitions and this one (``end`` bool[num_envs]: the episode ended at this one)."""
+    if config.n_step == 1:
+        return one_step, pending, pending_end
+    window = jax.tree_util.tree_map(lambda p, x: jnp.concatenate([p, x[:, None]], axis=1), pending, one_step)
+    window_end = jnp.concatenate([pending_end, end[:, None]], axis=1)
+    transition = n_step_transition(window, window_end, config.gamma)
+    return transition, jax.tree_util.tree_map(lambda x: x[:, 1:], window), window_end[:, 1:]
+
+
+def step_stats(plan: Any, best: jax.Array, reward: jax.Array, info: dict) -> dict[str, jax.Array]:
+    """What ``train.py`` logs of a batched env step: means over the envs, and sums over the
+    mazes that ended (return, coverage, decisions); ``agree`` is the greedy choice's agreement
+    with the greedy planner where there was a decision to make."""
+    done = info["maze_done"].astype(jnp.float32)
+    decided = ~plan.dead_end
+    return {
+        "reward": reward.mean(),
+        "infeasible": 1.0 - info["feasible"].astype(jnp.float32).mean(),
+        "idle": info["idle"].astype(jnp.float32).mean(),
+        "dead_end": info["dead_end"].astype(jnp.float32).mean(),
+        "agree": jnp.sum((best == plan.greedy_action) & decided) / jnp.maximum(jnp.sum(decided), 1),
+        "mazes": done.sum(),
+        "maze_return": (done * info["metrics"].reward[:, 0]).sum(),
+        "maze_coverage": (done * info["coverage"]).sum(),
+        "maze_decisions": (done * info["metrics"].decisions[:, 0]).sum(),
+    }
 
 
 def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
@@ -527,64 +360,23 @@ def make_iteration(
     tx = optimizer(config)
     eps_fn = epsilon_schedule(config)
     demo_fn = demo_schedule(config)
-    n, a_dim = config.num_envs, env.cfg.num_actions
-    masked = config.action_mask
-    all_actions = replay.pack_mask(jnp.ones(a_dim, bool))
+    n = config.num_envs
 
     def env_step(rs: RunnerState, _):
         keys = jax.random.split(rs.key, 6)
         key, k_env = keys[0], keys[5]
         q = net.apply(rs.params, _expand(config, rs.obs))
         plan = jax.tree_util.tree_map(lambda x: x[:, 0], rs.env_state.plan)  # each env's decision
-        frontier = plan.frontier  # bool[n, A]
         eps = eps_fn(rs.env_steps)
         action, best = select_actions(config, q, plan.frontier, plan.feasible, eps, keys[1:5])
         obs, env_state, reward, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k_env, n), rs.env_state, action, rs.env_params
         )
-        terminal = info["terminated"].astype(jnp.float32)
-        discount = config.gamma * (1.0 - terminal)
-        if masked:  # a dead end (empty mask) is worth 0 as a bootstrap
-            discount = discount * info["final_mask"].any(-1)
-        expert = jnp.where(plan.dead_end, -1, plan.greedy_action).astype(jnp.int32)
-        one_step = replay.Transition(
-            obs=rs.obs,
-            action=action,
-            reward=reward,
-            discount=discount,
-            next_obs=_compact(config, info["final_observation"]),
-            next_mask=replay.pack_mask(info["final_mask"]) if masked else jnp.full(n, all_actions),
-            mask=replay.pack_mask(frontier) if masked else jnp.full(n, all_actions),
-            expert=expert,
-            next_expert=info["final_greedy_action"].astype(jnp.int32),
-        )
+        one_step = one_step_transition(config, rs.obs, plan, action, reward, info)
         end = info["terminated"] | info["truncated"]
-        if config.n_step == 1:
-            transition, pending, pending_end = one_step, rs.pending, rs.pending_end
-        else:
-            window = jax.tree_util.tree_map(
-                lambda p, x: jnp.concatenate([p, x[:, None]], axis=1), rs.pending, one_step
-            )
-            window_end = jnp.concatenate([rs.pending_end, end[:, None]], axis=1)
-            transition = n_step_transition(window, window_end, config.gamma)
-            pending = jax.tree_util.tree_map(lambda x: x[:, 1:], window)
-            pending_end = window_end[:, 1:]
+        transition, pending, pending_end = fold_window(config, one_step, end, rs.pending, rs.pending_end)
         full = rs.env_steps >= (config.n_step - 1) * n  # the oldest slot of the window is real
         buffer = jax.lax.cond(full, lambda b: replay.add(b, transition), lambda b: b, rs.buffer)
-        done = info["maze_done"].astype(jnp.float32)
-        decided = ~plan.dead_end
-        stats = {
-            "reward": reward.mean(),
-            "infeasible": 1.0 - info["feasible"].astype(jnp.float32).mean(),
-            "idle": info["idle"].astype(jnp.float32).mean(),
-            "dead_end": info["dead_end"].astype(jnp.float32).mean(),
-            "agree": jnp.sum((best == plan.greedy_action) & decided) / jnp.maximum(jnp.sum(decided), 1),
-            "mazes": done.sum(),
-            "maze_return": (done * info["metrics"].reward[:, 0]).sum(),
-            "maze_coverage": (done * info["coverage"]).sum(),
-            "maze_decisions": (done * info["metrics"].decisions[:, 0]).sum(),
-            "epsilon": eps,
-        }
         rs = rs.replace(
             buffer=buffer,
             env_state=split(env_state),
@@ -594,7 +386,7 @@ def make_iteration(
             key=key,
             env_steps=rs.env_steps + n,
         )
-        return rs, stats
+        return rs, {**step_stats(plan, best, reward, info), "epsilon": eps}
 
     loss_fn = make_loss(config)
 

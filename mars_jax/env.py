@@ -126,7 +126,7 @@ class _Base:
     def observe(self, state: EnvState) -> jax.Array:
         """[k, *observation_shape]: each agent's observation of kind ``cfg.observation``
         (``observations``: int8 cell codes, uint8 codes and path lengths, or float32 features)."""
-        plans = self.local_plans(state) if self.cfg.observation != "map" else None
+        plans = self.local_plans(state) if observations.kind(self.cfg.observation).needs_plan else None
         return jax.vmap(self.view)(state.agents.map, state.agents.pos, plans)
 
     def local_plans(self, state: EnvState) -> planners.LocalPlan:
@@ -171,9 +171,8 @@ class _Base:
         """``"map"``: int8 cell codes in [0, 2]; ``"distance"``: uint8 in [0, 255] (codes in
         [0, 2], path lengths up to ``path_bound`` or 255: the box bounds both channels alike, so
         its ``sample`` is not a realistic observation); ``"features"``: float32 in [-1, 1]."""
-        kind = self.cfg.observation
-        low, high = {"map": (0, maps.WALL), "distance": (0, 255), "features": (-1.0, 1.0)}[kind]
-        return spaces.Box(low, high, self.observation_shape, observations.dtype(kind))
+        kind = observations.kind(self.cfg.observation)
+        return spaces.Box(*kind.bounds, self.observation_shape, kind.dtype)
 
 
 class _Choice(NamedTuple):

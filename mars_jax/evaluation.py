@@ -73,7 +73,7 @@ def baseline_systems(size: int, config: Any) -> dict[str, tuple[SwarmEnv, polici
     """``BASELINES`` at one size, one agent each, with Algorithm 1's fallbacks (as rl-1)."""
     one = swarm_env(config, size, 1)
     return {
-        "own-cluster-1": (one, policies.own_cluster),
+        "own-cluster-1": (one, policies.own_cluster(one)),
         "random-1": (one, policies.random_feasible(one)),
         "untrained-1": (one, policies.trained(config, untrained_params(config), one)),
     }

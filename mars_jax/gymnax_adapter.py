@@ -113,6 +113,6 @@ class GymnaxExploration(_gymnax_env.Environment):
         """float32 for every kind (``EnvConfig.observation``): ``"map"`` and ``"distance"``
         [45, 45, 4] in [0, 1], ``"features"`` [25, F] in [-1, 1]."""
         cfg = self.env.cfg
-        kind = cfg.observation
-        shape = observations.input_shape(kind, cfg.window, cfg.clusters_per_side)
-        return _gymnax_spaces.Box(-1.0 if kind == "features" else 0.0, 1.0, shape, jnp.float32)
+        kind = observations.kind(cfg.observation)
+        shape = kind.input_shape(cfg.window, cfg.clusters_per_side)
+        return _gymnax_spaces.Box(*kind.input_bounds, shape, jnp.float32)

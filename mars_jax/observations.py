@@ -15,25 +15,29 @@ floats itself (``network_input``, called inside ``networks.QNetwork`` and ``Clus
 - ``"features"``: float32[25, NUM_FEATURES], one row per cluster action: what the planner knows
   about it (``cluster_features``); the network input is the observation itself.
 
-Every kind is computed from the agent's map, its position and its ``planners.LocalPlan``, so an
+Every kind is computed from the agent's map, its position and its ``types.LocalPlan``, so an
 environment that already planned the next decision pays nothing more for it. ``compact`` /
 ``expand`` give the replay buffer's small form of each kind (2-bit cell codes, bytes, float16)
 and back.
+
+Each kind is one record of ``KIND`` (``Kind``: its shapes, dtype, bounds and functions); the
+environments, the adapters, the networks and the trainer ask the record, so a new kind is one
+entry here (and its name in ``kinds.KINDS``). The module-level functions (``shape``,
+``observe``, ``compact``, ...) look the record up by name.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import dataclasses
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from mars_jax import maps, replay
-
-if TYPE_CHECKING:  # planners imports types, which checks kinds here
-    from mars_jax.planners import LocalPlan
-
-KINDS = ("map", "distance", "features")
+from mars_jax.kinds import DISTANCE_BYTE, KINDS, check_kind
+from mars_jax.types import LocalPlan
 
 FEATURES = (
     "feasible",  # 1 if the cluster holds a reachable FREE cell
@@ -52,36 +56,6 @@ FEATURES = (
 NUM_FEATURES = len(FEATURES)
 
 
-def check_kind(kind: str) -> None:
-    if kind not in KINDS:
-        raise ValueError(f"observation must be one of {KINDS}, got {kind!r}")
-
-
-def shape(kind: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.CLUSTERS_PER_SIDE):
-    """The observation's shape for one agent."""
-    check_kind(kind)
-    if kind == "features":
-        return (per_side * per_side, NUM_FEATURES)
-    if kind == "distance":
-        return (window, window, 2)
-    return (window, window)
-
-
-def dtype(kind: str) -> jnp.dtype:
-    """The observation's dtype: int8 cell codes (``"map"``), uint8 codes and path lengths
-    (``"distance"``), float32 (``"features"``)."""
-    check_kind(kind)
-    return jnp.dtype({"map": maps.CELL_DTYPE, "distance": jnp.uint8, "features": jnp.float32}[kind])
-
-
-def input_shape(kind: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.CLUSTERS_PER_SIDE):
-    """The shape of ``network_input`` for one agent."""
-    if kind == "features":
-        return shape(kind, window, per_side)
-    check_kind(kind)
-    return (window, window, maps.NUM_CHANNELS)
-
-
 def window_distances(plan: LocalPlan, window: int) -> jax.Array:
     """int16[window, window]: the plan's BFS distances over the local window (-1 unreachable)."""
     box = plan.field.shape[-1]
@@ -89,7 +63,7 @@ def window_distances(plan: LocalPlan, window: int) -> jax.Array:
     return plan.field[off : off + window, off : off + window]
 
 
-UNREACHABLE_BYTE = 255  # the ``"distance"`` observation's path length where unreachable
+UNREACHABLE_BYTE = DISTANCE_BYTE  # the ``"distance"`` observation's path length where unreachable
 
 
 def distance_bytes(plan: LocalPlan, window: int) -> jax.Array:
@@ -160,8 +134,123 @@ def cluster_features(
     return jnp.stack(columns, axis=-1)
 
 
+def _map_view(grid, pos, plan, window, per_side, path_bound, radius) -> jax.Array:
+    return maps.local_window(grid, pos, window)
+
+
+def _distance_view(grid, pos, plan, window, per_side, path_bound, radius) -> jax.Array:
+    codes = maps.local_window(grid, pos, window).astype(jnp.uint8)
+    return jnp.stack([codes, distance_bytes(plan, window)], axis=-1)
+
+
+def _distance_input(obs: jax.Array, path_bound: int) -> jax.Array:
+    onehot = jax.nn.one_hot(obs[..., 0].astype(jnp.int32), 3, dtype=jnp.float32)
+    d = obs[..., 1]
+    dist = jnp.where(d == UNREACHABLE_BYTE, 0.0, 1.0 - d.astype(jnp.float32) / (path_bound + 1))
+    return jnp.concatenate([onehot, dist[..., None]], -1)
+
+
+def _map_input_shape(window: int, per_side: int) -> tuple[int, ...]:
+    return (window, window, maps.NUM_CHANNELS)
+
+
+@dataclasses.dataclass(frozen=True)
+class Kind:
+    """One observation kind. ``shape(window, per_side)`` / ``input_shape(...)``: one agent's
+    observation and network input; ``dtype``: the observation's; ``bounds``: the env's
+    ``observation_space`` Box, ``input_bounds`` the float input's (the gymnax adapter's Box);
+    ``needs_plan``: ``observe`` reads the local plan; ``spatial``: the input is a map a CNN can
+    read; ``observe(grid, pos, plan, window, per_side, path_bound, radius)``;
+    ``network_input(obs, path_bound)``; ``compact(obs) -> dict`` / ``expand(dict)``: the replay
+    forms (``compact`` in the module docstring)."""
+
+    name: str
+    dtype: jnp.dtype
+    bounds: tuple[float, float]
+    input_bounds: tuple[float, float]
+    needs_plan: bool
+    spatial: bool
+    shape: Callable[[int, int], tuple[int, ...]]
+    input_shape: Callable[[int, int], tuple[int, ...]]
+    observe: Callable[..., jax.Array]
+    network_input: Callable[[jax.Array, int], jax.Array]
+    compact: Callable[[jax.Array], dict[str, jax.Array]]
+    expand: Callable[[dict[str, jax.Array]], jax.Array]
+
+
+KIND: dict[str, Kind] = {
+    "map": Kind(
+        name="map",
+        dtype=jnp.dtype(maps.CELL_DTYPE),
+        bounds=(0, maps.WALL),
+        input_bounds=(0.0, 1.0),
+        needs_plan=False,
+        spatial=True,
+        shape=lambda window, per_side: (window, window),
+        input_shape=_map_input_shape,
+        observe=_map_view,
+        network_input=lambda obs, path_bound: maps.encode_observation(obs),
+        compact=lambda obs: {"codes": replay.pack(obs)},  # 507 bytes for 45x45
+        expand=lambda stored: replay.unpack(stored["codes"]),
+    ),
+    "distance": Kind(
+        name="distance",
+        dtype=jnp.dtype(jnp.uint8),
+        bounds=(0, 255),  # codes in [0, 2], path lengths up to path_bound or 255: one box for both
+        input_bounds=(0.0, 1.0),
+        needs_plan=True,
+        spatial=True,
+        shape=lambda window, per_side: (window, window, 2),
+        input_shape=_map_input_shape,
+        observe=_distance_view,
+        network_input=_distance_input,
+        compact=lambda obs: {"codes": replay.pack(obs[..., 0]), "dist": obs[..., 1]},
+        expand=lambda stored: jnp.stack(
+            [replay.unpack(stored["codes"]).astype(jnp.uint8), stored["dist"]], axis=-1
+        ),
+    ),
+    "features": Kind(
+        name="features",
+        dtype=jnp.dtype(jnp.float32),
+        bounds=(-1.0, 1.0),
+        input_bounds=(-1.0, 1.0),
+        needs_plan=True,
+        spatial=False,
+        shape=lambda window, per_side: (per_side * per_side, NUM_FEATURES),
+        input_shape=lambda window, per_side: (per_side * per_side, NUM_FEATURES),
+        observe=cluster_features,
+        network_input=lambda obs, path_bound: obs,
+        compact=lambda obs: {"features": obs.astype(jnp.float16)},  # a relative error below 1e-3
+        expand=lambda stored: stored["features"].astype(jnp.float32),
+    ),
+}
+assert tuple(KIND) == KINDS, "kinds.KINDS names every record of KIND"
+
+
+def kind(name: str) -> Kind:
+    """The record of observation kind ``name`` (``ValueError`` naming the kinds if unknown)."""
+    check_kind(name)
+    return KIND[name]
+
+
+def shape(name: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.CLUSTERS_PER_SIDE):
+    """The observation's shape for one agent."""
+    return kind(name).shape(window, per_side)
+
+
+def dtype(name: str) -> jnp.dtype:
+    """The observation's dtype: int8 cell codes (``"map"``), uint8 codes and path lengths
+    (``"distance"``), float32 (``"features"``)."""
+    return kind(name).dtype
+
+
+def input_shape(name: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.CLUSTERS_PER_SIDE):
+    """The shape of ``network_input`` for one agent."""
+    return kind(name).input_shape(window, per_side)
+
+
 def observe(
-    kind: str,
+    name: str,
     grid: jax.Array,
     pos: jax.Array,
     plan: LocalPlan | None,
@@ -170,57 +259,34 @@ def observe(
     path_bound: int,
     radius: int,
 ) -> jax.Array:
-    """One agent's observation of kind ``kind`` (``plan`` may be None for ``"map"``)."""
-    if kind == "map":
-        return maps.local_window(grid, pos, window)
-    if kind == "distance":
-        codes = maps.local_window(grid, pos, window).astype(jnp.uint8)
-        return jnp.stack([codes, distance_bytes(plan, window)], axis=-1)
-    if kind == "features":
-        return cluster_features(grid, pos, plan, window, per_side, path_bound, radius)
-    raise ValueError(f"observation must be one of {KINDS}, got {kind!r}")
+    """One agent's observation of kind ``name`` (``plan`` may be None for ``"map"``)."""
+    return kind(name).observe(grid, pos, plan, window, per_side, path_bound, radius)
 
 
-def network_input(kind: str, obs: jax.Array, path_bound: int) -> jax.Array:
-    """float32[..., *input_shape(kind)]: what a network reads from observations ``obs``
-    [..., *shape(kind)] (the module docstring says what each kind becomes). Raises ValueError
+def network_input(name: str, obs: jax.Array, path_bound: int) -> jax.Array:
+    """float32[..., *input_shape(name)]: what a network reads from observations ``obs``
+    [..., *shape(name)] (the module docstring says what each kind becomes). Raises ValueError
     for an observation of another kind (its dtype)."""
-    check_kind(kind)
-    if obs.dtype != dtype(kind):
+    k = kind(name)
+    if obs.dtype != k.dtype:
         raise ValueError(
-            f"a {kind!r} observation is {dtype(kind).name}, got {obs.dtype.name} "
+            f"a {name!r} observation is {k.dtype.name}, got {obs.dtype.name} "
             "(a network encodes the environment's observations itself)"
         )
-    if kind == "features":
-        return obs
-    if kind == "map":
-        return maps.encode_observation(obs)
-    onehot = jax.nn.one_hot(obs[..., 0].astype(jnp.int32), 3, dtype=jnp.float32)
-    d = obs[..., 1]
-    dist = jnp.where(d == UNREACHABLE_BYTE, 0.0, 1.0 - d.astype(jnp.float32) / (path_bound + 1))
-    return jnp.concatenate([onehot, dist[..., None]], -1)
+    return k.network_input(obs, path_bound)
 
 
 # --------------------------------------------------------------------------- replay forms
 
 
-def compact(kind: str, obs: jax.Array) -> dict[str, jax.Array]:
-    """The replay form of observations ``obs`` [..., *shape(kind)]: ``"map"`` 2-bit cell codes
+def compact(name: str, obs: jax.Array) -> dict[str, Any]:
+    """The replay form of observations ``obs`` [..., *shape(name)]: ``"map"`` 2-bit cell codes
     (507 bytes for 45x45, ``replay.pack``), ``"distance"`` those codes and the path-length
     bytes as they are, ``"features"`` float16 (a relative error below 1e-3)."""
-    if kind == "features":
-        return {"features": obs.astype(jnp.float16)}
-    if kind == "map":
-        return {"codes": replay.pack(obs)}
-    return {"codes": replay.pack(obs[..., 0]), "dist": obs[..., 1]}
+    return kind(name).compact(obs)
 
 
-def expand(kind: str, stored: dict[str, jax.Array]) -> jax.Array:
+def expand(name: str, stored: dict[str, Any]) -> jax.Array:
     """The inverse of ``compact``: the observations again (exact for ``"map"`` and
     ``"distance"``; ``"features"`` back to float32)."""
-    if kind == "features":
-        return stored["features"].astype(jnp.float32)
-    codes = replay.unpack(stored["codes"])
-    if kind == "map":
-        return codes
-    return jnp.stack([codes.astype(jnp.uint8), stored["dist"]], axis=-1)
+    return kind(name).expand(stored)

@@ -7,27 +7,11 @@ and its goal, plus the dead-end test and the greedy local goal.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 
 from mars_jax import batching, maps, paths
-from mars_jax.types import AgentState, EnvConfig
-
-
-class LocalPlan(NamedTuple):
-    """What the agent's local map offers (grid coordinates throughout)."""
-
-    feasible: jax.Array  # bool[A]: the cluster holds a FREE cell reachable within the bound
-    frontier: jax.Array  # bool[A]: ... and a reachable frontier cell (its goal is one): the action mask
-    goal: jax.Array  # int32[A, 2]: nearest reachable frontier cell of the cluster, else FREE cell
-    goal_dist: jax.Array  # int32[A]: path length to the goal (-1 where infeasible)
-    dead_end: jax.Array  # bool: no reachable frontier cell in the window
-    greedy_goal: jax.Array  # int32[2]: nearest reachable frontier cell of the window
-    greedy_action: jax.Array  # int32: its cluster
-    field: jax.Array  # int16[S, S] (paths.FIELD_DTYPE): BFS distances in the search box, -1 unreachable
-    origin: jax.Array  # int32[2]: grid coordinates of field[0, 0]
+from mars_jax.types import AgentState, EnvConfig, LocalPlan
 
 
 def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:

@@ -6,8 +6,11 @@ train-mode checks of a trained network.
   Q-values, among the frontier clusters when ``masked``); with ``SwarmEnv`` the fallbacks of
   Algorithm 1 apply (rl-1, MARS-k). ``trained(config, params, env)`` builds it from a run's
   ``DQNConfig``.
-- Baselines: ``own_cluster`` (always cluster 12, the agent's own), ``random_feasible(env)`` (a
-  uniform choice among each agent's feasible clusters).
+- Baselines: ``own_cluster(env)`` (always the agent's own cluster, 12 of the 5x5 grid),
+  ``random_feasible(env)`` (a uniform choice among each agent's feasible clusters).
+
+``masked_argmax`` is the one argmax among allowed actions that acting, the Double DQN target
+and these policies share.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ Policy = Callable[[jax.Array, EnvState], jax.Array]
 __all__ = [
     "Policy",
     "greedy_policy",
+    "masked_argmax",
     "own_cluster",
     "q_argmax",
     "random_feasible",
@@ -35,7 +39,15 @@ __all__ = [
 ]
 
 
-OWN_CLUSTER = 12  # with the default 5x5 clusters, the one that holds the agent
+def masked_argmax(q: jax.Array, mask: jax.Array | None, empty: int | None = None) -> jax.Array:
+    """int32[...]: the argmax of ``q`` [..., A] over the actions where ``mask`` (bool[..., A])
+    holds, the first of ties. Where the mask is empty: ``empty`` (an action, or ``GREEDY``), or
+    with ``empty=None`` the argmax over every action; with ``mask=None`` every action counts."""
+    if mask is None:
+        return jnp.argmax(q, axis=-1).astype(jnp.int32)
+    best = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1)
+    fallback = jnp.argmax(q, axis=-1) if empty is None else empty
+    return jnp.where(mask.any(-1), best, fallback).astype(jnp.int32)
 
 
 def greedy_policy(obs: jax.Array, state: EnvState) -> jax.Array:
@@ -50,11 +62,7 @@ def q_argmax(network: nn.Module, params: Any, env: SwarmEnv | None = None, maske
 
     def policy(obs: jax.Array, state: EnvState) -> jax.Array:
         q = network.apply(params, obs)
-        if not masked:
-            return jnp.argmax(q, axis=-1).astype(jnp.int32)
-        mask = env.frontier_mask(state)
-        best = jnp.argmax(jnp.where(mask, q, -jnp.inf), axis=-1).astype(jnp.int32)
-        return jnp.where(mask.any(-1), best, GREEDY)
+        return masked_argmax(q, env.frontier_mask(state) if masked else None, GREEDY)
 
     return policy
 
@@ -67,9 +75,14 @@ def trained(config: Any, params: Any, env: SwarmEnv) -> Policy:
     return q_argmax(config.network(), params, env, config.action_mask)
 
 
-def own_cluster(obs: jax.Array, state: EnvState) -> jax.Array:
-    """Always the agent's own cluster (a constant baseline)."""
-    return jnp.full(state.agents.pos.shape[0], OWN_CLUSTER, jnp.int32)
+def own_cluster(env: SwarmEnv) -> Policy:
+    """Always the agent's own cluster (``EnvConfig.own_cluster``: a constant baseline)."""
+    own = env.cfg.own_cluster
+
+    def policy(obs: jax.Array, state: EnvState) -> jax.Array:
+        return jnp.full(state.agents.pos.shape[0], own, jnp.int32)
+
+    return policy
 
 
 def random_feasible(env: SwarmEnv) -> Policy:
@@ -108,10 +121,7 @@ def train_mode_infeasible_rate(
     def body(carry, k):
         obs, states = carry
         q = network.apply(net_params, obs)
-        if masked:
-            mask = states.plan.frontier[:, 0]
-            q = jnp.where(mask | ~mask.any(-1, keepdims=True), q, -jnp.inf)
-        action = jnp.argmax(q, axis=-1)
+        action = masked_argmax(q, states.plan.frontier[:, 0] if masked else None)
         obs, states, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k, num_envs), states, action, params
         )

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import NamedTuple
 
 import chex
+import jax
 from flax import struct
 
-from mars_jax import lidar, maps, maze, observations, paths
+from mars_jax import kinds, lidar, maps, maze, paths
 from mars_jax.readings import COMM_RANGE, READINGS
 
 
@@ -24,7 +25,7 @@ class EnvConfig:
     path (default 4 * size, at least path_bound; a longer one is walked in pieces, one decision
     each); loop_memory: ring buffer of positions for the loop check;
     train: the paper's training MDP (no fallbacks) rather than Algorithm 1's deployment;
-    observation: what ``observe`` returns, one of ``observations.KINDS`` (``"map"``, the
+    observation: what ``observe`` returns, one of ``kinds.KINDS`` (``observations.KIND``) (``"map"``, the
     paper's local map; ``"distance"``, the map with a BFS path-length channel; ``"features"``,
     per-cluster planner features).
 
@@ -79,11 +80,6 @@ class EnvConfig:
                 f"search_box {self.search_box}, path_bound must be at most that, got {self.path_bound}",
             ),
             (self.loop_memory >= 1, f"loop_memory must be at least 1, got {self.loop_memory}"),
-            (
-                self.observation != "distance" or self.path_bound < 255,
-                f"the distance observation holds path lengths in a byte: path_bound must be below 255, "
-                f"got {self.path_bound}",
-            ),
         ]
         checks += [
             (
@@ -96,11 +92,17 @@ class EnvConfig:
             if not ok:
                 raise ValueError(message)
         lidar.ray_table(self.num_rays, self.lidar_range)
-        observations.check_kind(self.observation)
+        kinds.check_config(self.observation, self.path_bound)
 
     @property
     def num_actions(self) -> int:
         return self.clusters_per_side**2
+
+    @property
+    def own_cluster(self) -> int:
+        """The cluster action that holds the agent (the window's centre: 12 of the 5x5 grid)."""
+        c = self.clusters_per_side // 2
+        return c * self.clusters_per_side + c
 
     @property
     def max_path(self) -> int:
@@ -173,6 +175,20 @@ class Metrics:
     new_own: chex.Array  # cells its moves made known in its own map G_i (not counting rendez-vous)
 
 
+class LocalPlan(NamedTuple):
+    """What an agent's local map offers (``planners.local_plan``; grid coordinates throughout)."""
+
+    feasible: jax.Array  # bool[A]: the cluster holds a FREE cell reachable within the bound
+    frontier: jax.Array  # bool[A]: ... and a reachable frontier cell (its goal is one): the action mask
+    goal: jax.Array  # int32[A, 2]: nearest reachable frontier cell of the cluster, else FREE cell
+    goal_dist: jax.Array  # int32[A]: path length to the goal (-1 where infeasible)
+    dead_end: jax.Array  # bool: no reachable frontier cell in the window
+    greedy_goal: jax.Array  # int32[2]: nearest reachable frontier cell of the window
+    greedy_action: jax.Array  # int32: its cluster
+    field: jax.Array  # int16[S, S] (paths.FIELD_DTYPE): BFS distances in the search box, -1 unreachable
+    origin: jax.Array  # int32[2]: grid coordinates of field[0, 0]
+
+
 @struct.dataclass
 class EnvState:
     """The whole environment: ground truth, swarm map, agents, counters."""
@@ -187,4 +203,4 @@ class EnvState:
     key: chex.Array  # PRNG key used for the next reset
     # ExplorationEnv (training MDP): the agent's local plan at its current cell, planned when
     # the state was made and handed on to the next decision (leading axis 1). SwarmEnv: None.
-    plan: Any = None
+    plan: LocalPlan | None = None

@@ -335,8 +335,10 @@ def test_masked_acting_takes_the_argmax_among_frontier_clusters():
     keys = jax.random.split(jax.random.key(0), 4)
     args = (jnp.asarray(Q), jnp.asarray(FRONTIER), jnp.asarray(FEASIBLE), jnp.float32(0.0), keys)
     action, best = dqn.select_actions(_acting(True), *args)
-    np.testing.assert_array_equal(action, [7, 5, dqn.CENTRE])
-    np.testing.assert_array_equal(best, [7, 5, dqn.CENTRE])
+    own = dqn.make_env(_acting(True)).cfg.own_cluster
+    assert own == 12
+    np.testing.assert_array_equal(action, [7, 5, own])
+    np.testing.assert_array_equal(best, [7, 5, own])
     action, best = dqn.select_actions(_acting(False), *args)
     np.testing.assert_array_equal(action, [24, 24, 24])
 
