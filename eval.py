@@ -27,7 +27,7 @@ from pathlib import Path
 
 from mars_jax import cli
 from mars_jax.cli import EXIT_INTERRUPTED, Parser, UsageError, fail
-from mars_jax.readings import READINGS, SPEC_READINGS
+from mars_jax.readings import READING_HELP, READINGS, SPEC_READINGS
 
 # The paper's claims (SPEC, Evaluation): (label, numerator, denominator, metric, claim).
 CLAIMS = [
@@ -40,12 +40,6 @@ CLAIMS = [
     ("MARS-k / greedy-1 time (makespan)", "MARS-k", "greedy-1", "makespan", 0.15),
     ("rl-1 / greedy-1 reward", "rl-1", "greedy-1", "reward", 1.25 / 1.45),
 ]
-READING_HELP = {
-    "new_squares": "Eq. 1's new squares: new to the swarm map, or to the mover's own map",
-    "step_cost": "Eq. 1's steps: every agent's own, or the growth of the swarm's makespan",
-    "comm_range": "rendez-vous range in cells ('inf': unlimited)",
-    "stop": "the maze ends at the swarm map's coverage, or when every agent's own map reaches it",
-}
 AGREE = 0.15  # a ratio within 15% of the paper's is reported as agreeing
 
 
@@ -61,7 +55,7 @@ def build_parser() -> Parser:
         "readings of the swarm's rules (SPEC's are the defaults; docs/evaluation.md, 'Readings of the swarm "
         "figures')"
     )
-    for name, help_text in READING_HELP.items():
+    for name, help_text in READING_HELP.items():  # readings.py: what each reading means
         kind = {"type": float} if name == "comm_range" else {"choices": READINGS[name]}
         flag = "--" + name.replace("_", "-")
         readings.add_argument(flag, default=SPEC_READINGS[name], help=help_text, **kind)

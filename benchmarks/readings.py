@@ -9,7 +9,7 @@ first): Eq. 1's new squares are new to the swarm map or to the mover's own map; 
 every agent's or the makespan; the rendez-vous range is 10 cells or unlimited; the maze ends
 at the swarm map's coverage or when every agent's own map reaches it. The two reward readings
 change what a move earns, not the play, so one rollout per (range, stop) gives all four
-(``evaluation.reward_readings``); one-agent systems are the same in every reading.
+(``rewards.by_reading``); one-agent systems are the same in every reading.
 
 For each of the 16 readings and each size: greedy-5 / greedy-1, MARS-5 / greedy-1,
 MARS-5 / greedy-5 and the k-sweep (MARS-k and greedy-k reward over greedy-1), all on the same
@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.common import machine, write_json  # noqa: E402
 from mars_jax import checkpoint, evaluation, maze, policies, rollout  # noqa: E402
 from mars_jax.cli import int_list  # noqa: E402
+from mars_jax.rewards import by_reading  # noqa: E402
 from mars_jax.types import EnvParams  # noqa: E402
 
 RANGES = (10.0, float("inf"))
@@ -57,7 +58,7 @@ def run_behaviour(cfg, net_params, size, ks, stop, ranges, key, episodes, log):
         for comm in ranges if k > 1 else ranges[:1]:  # one agent: no rendez-vous
             start = time.perf_counter()
             m = {n: np.asarray(v) for n, v in run(states, params0.replace(comm_range=comm)).items()}
-            rewards = evaluation.reward_readings(m)
+            rewards = by_reading(m)
             row = {f"reward {r}": float(rewards[r].mean()) for r in REWARDS}
             row.update(
                 steps=float(m["steps"].mean()),

@@ -1,7 +1,7 @@
 """mars_jax: MARS multi-agent maze exploration in JAX.
 
 World: ``maze``, ``lidar``, ``maps``, ``paths``. Environment: ``ExplorationEnv``, ``SwarmEnv``,
-``make``; planners in ``planners``, the reward in ``moves.reward``; whole episodes in ``rollout``.
+``make``; planners in ``planners``, the reward in ``rewards``; whole episodes in ``rollout``.
 
 The names below load on first use, so that a JAX-free module (``mars_jax.cli``) imports
 without JAX.

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mars_jax import batching, lidar, maps, maze, moves, observations, planners, spaces
+from mars_jax import batching, lidar, maps, maze, moves, observations, planners, rewards, spaces
 from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
@@ -226,7 +226,8 @@ class SwarmEnv(_Base):
         )
         m = state.metrics
         walked = m.steps.at[i].add(steps)
-        reward = jnp.where(acts, self.move_reward(moved, steps, walked.max() - m.steps.max()), 0.0)
+        growth = walked.max() - m.steps.max()  # of the swarm's makespan
+        reward = jnp.where(acts, rewards.swarm_move(cfg, moved, steps, growth), 0.0)
         agent = agent.replace(
             map=None,  # walked in place in the stacks
             scanned=None,
@@ -289,15 +290,6 @@ class SwarmEnv(_Base):
         steps = jnp.where(acts, jnp.where(dead_end, global_steps, local_steps), 0)
         return path, steps, acts
 
-    def move_reward(self, moved: moves.Walk, steps: jax.Array, makespan_growth: jax.Array) -> jax.Array:
-        """Eq. 1 for a feasible move in the config's readings (``EnvConfig.new_squares`` and
-        ``step_cost``): new squares (in U or in G_i) minus steps (the agent's, or the growth of
-        the swarm's makespan). Summed over a maze, the makespan reading's swarm reward is its new
-        squares minus its makespan."""
-        new = moved.new_own if self.cfg.new_squares == "own" else moved.new
-        cost = makespan_growth if self.cfg.step_cost == "makespan" else steps
-        return (new - cost).astype(jnp.float32)
-
     def ended(self, state: EnvState, params: EnvParams) -> jax.Array:
         """bool: the maze is explored in the config's ``stop`` reading (U's coverage, or every
         agent's own map's)."""
@@ -310,24 +302,24 @@ class SwarmEnv(_Base):
         actions = jnp.asarray(actions, jnp.int32)
 
         def body(i, carry):
-            s, rewards = carry
+            s, agent_rewards = carry
             s, r = self.turn(s, i, actions[i], params)
-            return s, rewards.at[i].set(r)
+            return s, agent_rewards.at[i].set(r)
 
         k = self.cfg.num_agents
         if k == 1:  # a static index: the agent's arrays are updated in place, not sliced and set
             state, reward = self.turn(state, 0, actions[0], params)
-            rewards = reward[None]
+            agent_rewards = reward[None]
         else:
-            state, rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
+            state, agent_rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
         state = state.replace(round=state.round + 1)
         terminated = self.ended(state, params)
         truncated = ~terminated & (state.round >= params.max_rounds)
-        return state, rewards, terminated, truncated
+        return state, agent_rewards, terminated, truncated
 
     def step(self, key: jax.Array, state: EnvState, actions: jax.Array, params: EnvParams | None = None):
         params = params or self.default_params
-        state, rewards, terminated, truncated = self.play_round(state, actions, params)
+        state, agent_rewards, terminated, truncated = self.play_round(state, actions, params)
         coverage = self.coverage(state)
         done = terminated | truncated
         info = {
@@ -338,7 +330,7 @@ class SwarmEnv(_Base):
             "metrics": state.metrics,
         }
         state = self._auto_reset(done, state, params)
-        return self.observe(state), state, rewards, done, info
+        return self.observe(state), state, agent_rewards, done, info
 
 
 class _LocalMove(NamedTuple):
@@ -425,7 +417,7 @@ class ExplorationEnv(_Base):
         action = jnp.clip(jnp.asarray(action, jnp.int32), 0, self.cfg.num_actions - 1)
         move = self._local_move(state, action, params)
         reloc = self._relocate_at_dead_end(state, move)
-        relocation = (reloc.new - reloc.steps).astype(jnp.float32)
+        relocation = rewards.relocation(reloc.new, reloc.steps)
         charge = jnp.asarray(params.charge_relocation, bool)
         reward = move.reward + jnp.where(charge & move.dead_end, relocation, 0.0)
         metrics = self._count(state.metrics, move, reloc, relocation)
@@ -489,7 +481,7 @@ class ExplorationEnv(_Base):
         walked = moves.walk(state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg)
         free_known = state.free_known + walked.new_free
         idle = feasible & (steps == 0)  # the goal is the agent's own cell: it does not move
-        reward = jnp.where(idle, params.idle_reward, moves.reward(feasible, walked.new, steps, params))
+        reward = rewards.training_move(feasible, idle, walked.new, steps, params)
         pos = jnp.where(feasible, path[steps], agent.pos)
         explored = self.explored(free_known, state.free_total, params)
         after = planners.local_plan(walked.agent_map, pos, cfg)

@@ -41,14 +41,6 @@ def swarm_env(config: Any, size: int, k: int, readings: dict[str, str] | None = 
     return SwarmEnv(EnvConfig(size=size, num_agents=k, observation=config.observation, **(readings or {})))
 
 
-def reward_readings(metrics: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Per-episode swarm reward in each reading of Eq. 1 (``"<new_squares>/<step_cost>"``),
-    from one rollout's metrics: the reward readings change what a move earns, not the play."""
-    squares = {"swarm": metrics["new_squares"], "own": metrics["new_own"]}
-    cost = {"total": metrics["steps"], "makespan": metrics["makespan"]}
-    return {f"{a}/{b}": squares[a] - cost[b] for a in squares for b in cost}
-
-
 def untrained_params(config: Any) -> Any:
     """The model's architecture at its initialisation (``UNTRAINED_SEED``)."""
     return config.init_params(jax.random.key(UNTRAINED_SEED))

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from mars_jax import batching, lidar, maps
-from mars_jax.types import EnvConfig, EnvParams
+from mars_jax.types import EnvConfig
 
 
 class Walk(NamedTuple):
@@ -233,11 +233,6 @@ def _windowed(patches: jax.Array, at: _Window, fill: int) -> jax.Array:
     pad = jnp.pad(patches, ((0, 0), (lo[0], lo[0]), (lo[1], lo[1])), constant_values=fill)
     take = lambda p, d: jax.lax.dynamic_slice(p, (lo[0] - d[0], lo[1] - d[1]), at.size)  # noqa: E731
     return jax.vmap(take)(pad, at.shift)
-
-
-def reward(feasible: jax.Array, new_squares: jax.Array, steps: jax.Array, params: EnvParams) -> jax.Array:
-    """Eq. 1: ``infeasible_reward`` (-10) if the action is infeasible, else new_squares - steps."""
-    return jnp.where(feasible, (new_squares - steps).astype(jnp.float32), params.infeasible_reward)
 
 
 def in_range(pos: jax.Array, comm_range: jax.Array) -> jax.Array:

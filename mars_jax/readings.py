@@ -10,3 +10,10 @@ from __future__ import annotations
 READINGS = {"new_squares": ("swarm", "own"), "step_cost": ("total", "makespan"), "stop": ("swarm", "own")}
 COMM_RANGE = 10.0  # SPEC's rendez-vous range (cells)
 SPEC_READINGS = {**{name: choices[0] for name, choices in READINGS.items()}, "comm_range": COMM_RANGE}
+# What each reading means (eval.py's help); what a move earns in each: rewards.py.
+READING_HELP = {
+    "new_squares": "Eq. 1's new squares: new to the swarm map, or to the mover's own map",
+    "step_cost": "Eq. 1's steps: every agent's own, or the growth of the swarm's makespan",
+    "comm_range": "rendez-vous range in cells ('inf': unlimited)",
+    "stop": "the maze ends at the swarm map's coverage, or when every agent's own map reaches it",
+}

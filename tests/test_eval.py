@@ -15,7 +15,7 @@ import pytest
 from PIL import Image
 
 import eval as eval_cli
-from mars_jax import cli, evaluation, maps, rollout
+from mars_jax import cli, evaluation, maps, rewards, rollout
 from mars_jax.env import SwarmEnv
 from mars_jax.testing import reference
 from mars_jax.types import EnvParams
@@ -120,7 +120,7 @@ def test_corridor_metrics_equal_the_hand_count():
 
 
 def test_reward_readings_from_one_rollout_equal_each_readings_rollout():
-    """``evaluation.reward_readings`` derives every reading of Eq. 1 from one rollout (they change
+    """``rewards.by_reading`` derives every reading of Eq. 1 from one rollout (they change
     what a move earns, not the play): equal to rolling out in SPEC's and in the other extreme
     (own-map squares, makespan steps; the two switches act on separate terms of Eq. 1, and each
     alone is pinned by hand in test_readings.py)."""
@@ -131,7 +131,7 @@ def test_reward_readings_from_one_rollout_equal_each_readings_rollout():
         for k, v in rollout.rollout(env, rollout.new_mazes(env, key, 3, params), params).items()
     }
     spec = run(SwarmEnv(size=21, num_agents=3))
-    derived = evaluation.reward_readings(spec)
+    derived = rewards.by_reading(spec)
     np.testing.assert_array_equal(derived["swarm/total"], spec["reward"])
     other = run(SwarmEnv(size=21, num_agents=3, new_squares="own", step_cost="makespan"))
     np.testing.assert_array_equal(other["steps"], spec["steps"])  # the same play
