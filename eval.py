@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -121,16 +122,25 @@ def load_checkpoint(path: str):
         raise UsageError(f"--checkpoint: {e}") from None
 
 
-def plan(sizes: list[int], k: int, sweep: list[int], baselines: bool = True) -> list[tuple[int, str, int]]:
-    """(size, system, agents) in the order they run: the four systems, the single-agent policy
-    baselines (unless ``baselines`` is False), then the extra k of the sweep (k = 1 is rl-1 and
-    k = --agents is MARS-k: not run twice)."""
-    from mars_jax.evaluation import BASELINES, SYSTEMS
+def plan(sizes: list[int], k: int, sweep: list[int], baselines: bool = True) -> list[tuple[int, object]]:
+    """(size, ``evaluation.System``) in the order they run: at each size the four systems, the
+    single-agent policy baselines (unless ``baselines`` is False), then the extra k of the sweep
+    (``evaluation.systems``)."""
+    from mars_jax.evaluation import systems
 
-    names = SYSTEMS + (BASELINES if baselines else ())
-    tasks = [(s, name, k if name.endswith("-k") else 1) for s in sizes for name in names]
-    tasks += [(s, f"MARS-{j}", j) for s in sizes for j in sweep if j not in (1, k)]
-    return tasks
+    return [(size, system) for size in sizes for system in systems(k, baselines, tuple(sweep))]
+
+
+@dataclasses.dataclass
+class EvalRun:
+    """What every system of a run shares: the arguments, the model, the results so far."""
+
+    args: argparse.Namespace
+    out: Path
+    cfg: object  # the model's dqn.DQNConfig
+    net_params: object
+    payload: dict
+    mesh: object = None  # a device mesh, or None: one device
 
 
 def json_number(value):
@@ -245,18 +255,19 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
     if out.exists() and args.overwrite:
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    payload = run_header(args, meta)
+    run = EvalRun(args, out, cfg, net_params, run_header(args, meta))
     if checked["devices"] > 1:
         from mars_jax import sharding
 
-        checked = {**checked, "mesh": sharding.make_mesh(checked["devices"])}
+        run.mesh = sharding.make_mesh(checked["devices"])
     tasks = plan(checked["sizes"], args.agents, checked["sweep"], not args.no_baselines)
     bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress)
     start = time.perf_counter()
+    payload = run.payload
     try:
-        for size, name, agents in bar:
-            bar.set_description(f"L={size} {name}")
-            run_system(payload, args, checked, cfg, net_params, size, name, agents, out)
+        for size, system in bar:
+            bar.set_description(f"L={size} {system.label}")
+            run_system(run, size, system)
     except KeyboardInterrupt:
         bar.close()
         done = sum(len(v) for v in payload["results"].values())
@@ -297,50 +308,45 @@ def readings_of(args: argparse.Namespace) -> dict[str, str]:
     return {"new_squares": args.new_squares, "step_cost": args.step_cost, "stop": args.stop}
 
 
-def run_system(payload, args, checked, cfg, net_params, size: int, name: str, agents: int, out: Path) -> None:
-    """Play one system at one size on the run's mazes, add it to ``payload`` and write it."""
+def run_system(run: EvalRun, size: int, system) -> None:
+    """Play one system (an ``evaluation.System``) at one size on the run's mazes, add it to the
+    results and write them."""
     import jax
     import numpy as np
 
     from mars_jax import evaluation
-    from mars_jax.types import EnvParams
 
-    mesh = checked.get("mesh")  # None: one device
-    params = EnvParams(
-        coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
+    args = run.args
+    params = evaluation.eval_params(
+        run.cfg, coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
     )
     key = jax.random.fold_in(jax.random.key(args.seed), size)
-    sweep_only = name.startswith("MARS-") and name != "MARS-k"
-    system = "MARS-k" if sweep_only else name
-    if system in evaluation.BASELINES:
-        env, policy = evaluation.baseline_systems(size, cfg)[system]
-    else:
-        env, policy = evaluation.paper_systems(size, agents, cfg, net_params, readings_of(args))[system]
-    metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, mesh)
+    env, policy = system.build(run.cfg, run.net_params, size, readings_of(args))
+    metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, run.mesh)
     summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
     summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}
-    systems = payload["results"].setdefault(str(size), {})
-    base = systems["greedy-1"]["metrics"] if "greedy-1" in systems else summary  # greedy-1 runs first
+    results = run.payload["results"].setdefault(str(size), {})
+    base = results["greedy-1"]["metrics"] if "greedy-1" in results else summary  # greedy-1 runs first
     summary["time_vs_greedy_1"] = {
         "mean": seconds / args.episodes / base["time_per_maze_s"]["mean"],
         "ci95": 0.0,
     }
     entry = {
-        "agents": agents,
+        "agents": system.agents,
         "metrics": summary,
         "terminated": float(np.mean(metrics["terminated"])),
         "wall_s": seconds,
     }
-    if not sweep_only:
-        systems[name] = entry
-    if system in ("rl-1", "MARS-k"):  # rl-1 is MARS with one agent
-        payload["k_sweep"].setdefault(str(size), {})[str(agents)] = entry
-    write_results(out, payload)
-    label = f"L={size} {name.replace('-k', f'-{args.agents}')}"
+    if system.table:
+        results[system.name] = entry
+    if system.mars:  # a point of Fig. 4c (rl-1 is MARS with one agent)
+        run.payload["k_sweep"].setdefault(str(size), {})[str(system.agents)] = entry
+    write_results(run.out, run.payload)
+    label = f"L={size} {system.label}"
     report_system(label, summary, entry, seconds, params.max_rounds, args.no_progress)
-    if args.render and not sweep_only:
-        stem = f"L{size}_{name.replace('-k', f'-{args.agents}')}"
-        render_system(out / "render", stem, env, policy, key, params, args, metrics["rounds"])
+    if args.render and system.table:
+        stem = f"L{size}_{system.label}"
+        render_system(run.out / "render", stem, env, policy, key, params, args, metrics["rounds"])
 
 
 def report_system(

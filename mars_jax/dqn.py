@@ -33,10 +33,10 @@ import optax
 from flax import struct
 from jax.sharding import Mesh
 
-from mars_jax import observations, policies, replay, sharding
+from mars_jax import observations, planners, policies, replay, sharding
 from mars_jax.config import BOOTSTRAPS, Q_NETWORKS, DQNConfig, check_config
 from mars_jax.env import ExplorationEnv
-from mars_jax.types import EnvParams, EnvState
+from mars_jax.types import EnvParams, EnvState, StepInfo
 
 __all__ = ["BOOTSTRAPS", "Q_NETWORKS", "DQNConfig", "check_config"]  # their home is mars_jax.config
 
@@ -198,18 +198,18 @@ def select_actions(
 
 
 def one_step_transition(
-    config: DQNConfig, obs: Any, plan: Any, action: jax.Array, reward: jax.Array, info: dict
+    config: DQNConfig, obs: Any, plan: Any, action: jax.Array, reward: jax.Array, info: StepInfo
 ) -> replay.Transition:
     """The replay's one-step transitions of a batched env step: ``obs`` (compact) and ``plan``
     (each env's ``LocalPlan``, leading axis num_envs) are s's; ``info`` is the step's. The
     discount is gamma (1 - terminated), and with ``action_mask`` 0 where s' has no frontier
     cluster (a dead end is worth 0 as a bootstrap); the masks are all ones unmasked; the
     experts are the greedy planner's clusters at s and s' (-1 at a dead end)."""
-    discount = config.gamma * (1.0 - info["terminated"].astype(jnp.float32))
+    discount = config.gamma * (1.0 - info.terminated.astype(jnp.float32))
     a_dim = plan.frontier.shape[-1]
     if config.action_mask:
-        discount = discount * info["final_mask"].any(-1)
-        mask, next_mask = replay.pack_mask(plan.frontier), replay.pack_mask(info["final_mask"])
+        discount = discount * info.final_mask.any(-1)
+        mask, next_mask = replay.pack_mask(plan.frontier), replay.pack_mask(info.final_mask)
     else:
         mask = next_mask = jnp.full(action.shape, replay.pack_mask(jnp.ones(a_dim, bool)))
     return replay.Transition(
@@ -217,11 +217,11 @@ def one_step_transition(
         action=action,
         reward=reward,
         discount=discount,
-        next_obs=_compact(config, info["final_observation"]),
+        next_obs=_compact(config, info.final_observation),
         next_mask=next_mask,
         mask=mask,
-        expert=jnp.where(plan.dead_end, -1, plan.greedy_action).astype(jnp.int32),
-        next_expert=info["final_greedy_action"].astype(jnp.int32),
+        expert=planners.expert(plan),
+        next_expert=info.final_greedy_action.astype(jnp.int32),
     )
 
 
@@ -243,22 +243,22 @@ def fold_window(
     return transition, jax.tree_util.tree_map(lambda x: x[:, 1:], window), window_end[:, 1:]
 
 
-def step_stats(plan: Any, best: jax.Array, reward: jax.Array, info: dict) -> dict[str, jax.Array]:
+def step_stats(plan: Any, best: jax.Array, reward: jax.Array, info: StepInfo) -> dict[str, jax.Array]:
     """What ``train.py`` logs of a batched env step: means over the envs, and sums over the
     mazes that ended (return, coverage, decisions); ``agree`` is the greedy choice's agreement
     with the greedy planner where there was a decision to make."""
-    done = info["maze_done"].astype(jnp.float32)
+    done = info.maze_done.astype(jnp.float32)
     decided = ~plan.dead_end
     return {
         "reward": reward.mean(),
-        "infeasible": 1.0 - info["feasible"].astype(jnp.float32).mean(),
-        "idle": info["idle"].astype(jnp.float32).mean(),
-        "dead_end": info["dead_end"].astype(jnp.float32).mean(),
+        "infeasible": 1.0 - info.feasible.astype(jnp.float32).mean(),
+        "idle": info.idle.astype(jnp.float32).mean(),
+        "dead_end": info.dead_end.astype(jnp.float32).mean(),
         "agree": jnp.sum((best == plan.greedy_action) & decided) / jnp.maximum(jnp.sum(decided), 1),
         "mazes": done.sum(),
-        "maze_return": (done * info["metrics"].reward[:, 0]).sum(),
-        "maze_coverage": (done * info["coverage"]).sum(),
-        "maze_decisions": (done * info["metrics"].decisions[:, 0]).sum(),
+        "maze_return": (done * info.metrics.reward[:, 0]).sum(),
+        "maze_coverage": (done * info.coverage).sum(),
+        "maze_decisions": (done * info.metrics.decisions[:, 0]).sum(),
     }
 
 
@@ -373,7 +373,7 @@ def make_iteration(
             jax.random.split(k_env, n), rs.env_state, action, rs.env_params
         )
         one_step = one_step_transition(config, rs.obs, plan, action, reward, info)
-        end = info["terminated"] | info["truncated"]
+        end = info.terminated | info.truncated
         transition, pending, pending_end = fold_window(config, one_step, end, rs.pending, rs.pending_end)
         full = rs.env_steps >= (config.n_step - 1) * n  # the oldest slot of the window is real
         buffer = jax.lax.cond(full, lambda b: replay.add(b, transition), lambda b: b, rs.buffer)

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from mars_jax import batching, lidar, maps, maze, moves, observations, planners, rewards, spaces
-from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics
+from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics, StepInfo, SwarmInfo
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
 
@@ -322,13 +322,7 @@ class SwarmEnv(_Base):
         state, agent_rewards, terminated, truncated = self.play_round(state, actions, params)
         coverage = self.coverage(state)
         done = terminated | truncated
-        info = {
-            "terminated": terminated,
-            "truncated": truncated,
-            "coverage": coverage,
-            "round": state.round,
-            "metrics": state.metrics,
-        }
+        info = SwarmInfo(terminated, truncated, coverage, state.round, state.metrics)
         state = self._auto_reset(done, state, params)
         return self.observe(state), state, agent_rewards, done, info
 
@@ -348,6 +342,14 @@ class _LocalMove(NamedTuple):
     plan: planners.LocalPlan  # the local plan there
     obs: jax.Array  # the observation there
     dead_end: jax.Array  # bool: no frontier in the window (and the maze goes on)
+
+
+class _Ends(NamedTuple):
+    """How a transition of the training MDP ends (``ExplorationEnv._ends``)."""
+
+    terminated: jax.Array  # bool
+    truncated: jax.Array  # bool
+    maze_done: jax.Array  # bool: the maze ended (a new one follows)
 
 
 class _Relocation(NamedTuple):
@@ -382,7 +384,8 @@ class ExplorationEnv(_Base):
     (``planners.replan``), and used by the step, the observation and the masks; a state edited
     by hand needs ``with_plan``. With ``train=False`` the step follows Algorithm 1 instead (fallbacks,
     as ``SwarmEnv``; no plan is carried). Observations are ``observation_space()``'s;
-    rewards and flags are scalars. ``info["final_observation"]`` / ``info["final_mask"]`` are
+    rewards and flags are scalars. ``info`` is a ``types.StepInfo`` record (read like gymnax's
+    dict: ``info["terminated"]`` is ``info.terminated``). ``info.final_observation`` / ``final_mask`` are
     s' of the transition and its ``frontier_mask`` (``info["final_greedy_action"]``: the greedy
     local planner's cluster there, -1 at a dead end): after the move, before the relocation and
     before any new maze; with ``charge_relocation``, after the relocation while the maze goes on.
@@ -412,63 +415,73 @@ class ExplorationEnv(_Base):
     def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
         params = params or self.default_params
         if not self.cfg.train:
-            obs, state, rewards, done, info = self._swarm.step(key, state, jnp.reshape(action, (1,)), params)
-            return obs[0], state, rewards[0], done, info
+            obs, state, reward, done, info = self._swarm.step(key, state, jnp.reshape(action, (1,)), params)
+            return obs[0], state, reward[0], done, info
         action = jnp.clip(jnp.asarray(action, jnp.int32), 0, self.cfg.num_actions - 1)
         move = self._local_move(state, action, params)
         reloc = self._relocate_at_dead_end(state, move)
         relocation = rewards.relocation(reloc.new, reloc.steps)
         charge = jnp.asarray(params.charge_relocation, bool)
         reward = move.reward + jnp.where(charge & move.dead_end, relocation, 0.0)
-        metrics = self._count(state.metrics, move, reloc, relocation)
-        rounds = state.round + 1
+        ends = self._ends(state, move, reloc, charge, params)
+        coverage = reloc.free_known / jnp.maximum(state.free_total, 1)  # of this maze
+        state = self._moved(state, move, reloc, relocation)
+        metrics = state.metrics  # the maze's counters, before any new maze
+        state = self._auto_reset(ends.maze_done, state, params)
+        obs, state, plan = self._next_decision(state, move, move.dead_end | ends.maze_done)
+        go_on = charge & move.dead_end & ~ends.maze_done  # s' is the next decision
+        final = lambda after_walk_on, after_move: jnp.where(go_on, after_walk_on, after_move)  # noqa: E731
+        info = StepInfo(
+            terminated=ends.terminated,
+            truncated=ends.truncated,
+            maze_done=ends.maze_done,
+            feasible=move.feasible,
+            idle=move.idle,
+            new_squares=move.new,
+            steps=move.steps,
+            dead_end=move.dead_end,
+            relocation_reward=jnp.where(move.dead_end, relocation, 0.0),
+            coverage=coverage,
+            metrics=metrics,
+            final_observation=final(obs, move.obs),
+            final_mask=final(plan.frontier, move.plan.frontier),
+            final_greedy_action=final(planners.expert(plan), planners.expert(move.plan)),
+        )
+        return obs, state, reward, ends.terminated | ends.truncated, info
+
+    def _ends(self, state: EnvState, move: _LocalMove, reloc: _Relocation, charge, params) -> _Ends:
+        """How the transition ends: the paper's local episode at the coverage or a dead end
+        (with ``charge`` only when the maze ends: the coverage after the relocation, or no
+        frontier reachable), truncated at ``max_rounds`` decisions."""
         maze_over = self.explored(reloc.free_known, state.free_total, params) | (
             move.dead_end & ~reloc.reachable
         )
         terminated = jnp.where(charge, maze_over, move.explored | move.dead_end)
-        truncated = ~terminated & (rounds >= params.max_rounds)
-        maze_done = maze_over | truncated
-        coverage = reloc.free_known / jnp.maximum(state.free_total, 1)  # of this maze
+        truncated = ~terminated & (state.round + 1 >= params.max_rounds)
+        return _Ends(terminated, truncated, maze_over | truncated)
+
+    def _moved(self, state: EnvState, move: _LocalMove, reloc: _Relocation, relocation) -> EnvState:
+        """``state`` after the move and any relocation: the agent, the maps, the counters."""
         agent = _index(state.agents, 0).replace(
             map=reloc.agent_map, scanned=reloc.scanned, pos=reloc.pos, last_new=move.new
         )
-        state = state.replace(
+        return state.replace(
             agents=_set(state.agents, 0, agent),
             swarm_map=reloc.swarm_map,
             free_known=reloc.free_known,
-            metrics=metrics,
-            round=rounds,
+            metrics=self._count(state.metrics, move, reloc, relocation),
+            round=state.round + 1,
         )
-        state = self._auto_reset(maze_done, state, params)
-        # The next decision's plan and observation: those after the move, unless the global
-        # planner moved the agent on or a new maze began (only those items plan and observe
-        # again: batching.where_needed).
-        relocated = move.dead_end | maze_done
+
+    def _next_decision(self, state: EnvState, move: _LocalMove, relocated: jax.Array):
+        """(obs, state carrying its plan, plan) of the next decision: those after the move,
+        unless the global planner moved the agent on or a new maze began (``relocated``: only
+        those items plan and observe again, ``batching.where_needed``)."""
         grid, pos = state.agents.map[0], state.agents.pos[0]
         plan = planners.replan(relocated, grid, pos, move.plan, self.cfg)
         state = state.replace(plan=jax.tree_util.tree_map(lambda x: x[None], plan))
         obs = batching.where_needed(self.view, relocated, move.obs, grid, pos, plan)
-        go_on = charge & move.dead_end & ~maze_done  # s' is the next decision
-        moved_greedy = jnp.where(move.plan.dead_end, -1, move.plan.greedy_action)
-        info = {
-            "terminated": terminated,
-            "truncated": truncated,
-            "maze_done": maze_done,
-            "feasible": move.feasible,
-            "idle": move.idle,
-            "new_squares": move.new,
-            "steps": move.steps,
-            "dead_end": move.dead_end,
-            "relocation_reward": jnp.where(move.dead_end, relocation, 0.0),
-            "coverage": coverage,
-            "metrics": metrics,
-            "final_observation": jnp.where(go_on, obs, move.obs),
-            "final_mask": jnp.where(go_on, plan.frontier, move.plan.frontier),
-            "final_greedy_action": jnp.where(
-                go_on, jnp.where(plan.dead_end, -1, plan.greedy_action), moved_greedy
-            ),
-        }
-        return obs, state, reward, terminated | truncated, info
+        return obs, state, plan
 
     def _local_move(self, state: EnvState, action: jax.Array, params: EnvParams) -> _LocalMove:
         """The agent walks to cluster ``action``'s goal (an infeasible action stays), scanning."""

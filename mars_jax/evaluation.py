@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -13,12 +14,10 @@ from jax.sharding import Mesh
 
 from mars_jax import cli, maze, policies, rollout, sharding
 from mars_jax.env import ExplorationEnv, SwarmEnv
-from mars_jax.types import EnvConfig, EnvParams
+from mars_jax.types import EnvParams
 
-SYSTEMS = ("greedy-1", "rl-1", "greedy-k", "MARS-k")
-# Single-agent policy baselines beside rl-1: a constant choice, a random one, and the trained
-# architecture at its initialisation (what training added is the gap to rl-1).
-BASELINES = ("own-cluster-1", "random-1", "untrained-1")
+# Beside rl-1 (``systems``), single-agent policy baselines: a constant choice, a random one, and
+# the trained architecture at its initialisation (what training added is the gap to rl-1).
 UNTRAINED_SEED = 12345  # the untrained network's initialisation (fixed, so every run compares alike)
 METRICS = (
     "reward",
@@ -35,10 +34,18 @@ METRICS = (
 
 
 def swarm_env(config: Any, size: int, k: int, readings: dict[str, str] | None = None) -> SwarmEnv:
-    """Algorithm 1 with ``k`` agents at ``size``, observing what the model (``config``, a
-    ``dqn.DQNConfig``) was trained on, in the swarm rules' ``readings`` (``EnvConfig`` fields
-    ``new_squares`` / ``step_cost`` / ``stop``; SPEC's by default)."""
-    return SwarmEnv(EnvConfig(size=size, num_agents=k, observation=config.observation, **(readings or {})))
+    """Algorithm 1 with ``k`` agents at ``size`` in the model's world (``config``, a
+    ``dqn.DQNConfig``: its observation, corridor width and wall thickness), in the swarm rules'
+    ``readings`` (``EnvConfig`` fields ``new_squares`` / ``step_cost`` / ``stop``; SPEC's by
+    default)."""
+    cfg = dataclasses.replace(config, size=size)
+    return SwarmEnv(cfg.env_config(train=False, num_agents=k, **(readings or {})))
+
+
+def eval_params(config: Any, **overrides) -> EnvParams:
+    """``EnvParams`` of an evaluation in the model's world: its mazes' ``loop_fraction``, and
+    ``overrides`` (coverage, round limit, rendez-vous range)."""
+    return EnvParams(loop_fraction=config.loop_fraction, **overrides)
 
 
 def untrained_params(config: Any) -> Any:
@@ -46,29 +53,92 @@ def untrained_params(config: Any) -> Any:
     return config.init_params(jax.random.key(UNTRAINED_SEED))
 
 
+PolicyMaker = Callable[[SwarmEnv, Any, Any], policies.Policy]  # (env, model config, its params)
+
+
+@dataclasses.dataclass(frozen=True)
+class System:
+    """One system of the comparison. ``name`` is its key in the results (``"greedy-k"``),
+    ``label`` what a reader sees (``"greedy-5"``); ``make_env(config, size, readings)`` and
+    ``make_policy(env, config, net_params)`` build it for a model; ``table``: a row of the
+    results; ``mars``: a point of MARS's agent sweep (Fig. 4c: rl-1 is MARS with one agent)."""
+
+    name: str
+    label: str
+    agents: int
+    make_env: Callable[[Any, int, dict | None], SwarmEnv]
+    make_policy: PolicyMaker
+    table: bool = True
+    mars: bool = False
+
+    def build(self, config: Any, net_params: Any, size: int, readings: dict | None = None):
+        """(env, policy) of this system at ``size`` for the model (``config``, ``net_params``)."""
+        env = self.make_env(config, size, readings)
+        return env, self.make_policy(env, config, net_params)
+
+
+def _agents(k: int) -> Callable[[Any, int, dict | None], SwarmEnv]:
+    return lambda config, size, readings: swarm_env(config, size, k, readings)
+
+
+def _greedy(env, config, net_params) -> policies.Policy:
+    return policies.greedy_policy
+
+
+def _trained(env, config, net_params) -> policies.Policy:
+    return policies.trained(config, net_params, env)
+
+
+def _untrained(env, config, net_params) -> policies.Policy:
+    return policies.trained(config, untrained_params(config), env)
+
+
+# The single-agent policy baselines: (name, policy maker). They play SPEC's readings (with one
+# agent every reading coincides).
+_BASELINE_POLICIES = {
+    "own-cluster-1": lambda env, config, net_params: policies.own_cluster(env),
+    "random-1": lambda env, config, net_params: policies.random_feasible(env),
+    "untrained-1": _untrained,
+}
+
+
+def systems(k: int = 5, baselines: bool = True, sweep: tuple[int, ...] = ()) -> list[System]:
+    """The comparison's systems in the order they run: the paper's four (greedy-1, rl-1,
+    greedy-k, MARS-k), the ``BASELINES`` (unless ``baselines`` is False), then MARS with each
+    other k of the ``sweep`` (k = 1 is rl-1, k = ``k`` MARS-k: not run twice)."""
+    out = [
+        System("greedy-1", "greedy-1", 1, _agents(1), _greedy),
+        System("rl-1", "rl-1", 1, _agents(1), _trained, mars=True),
+        System("greedy-k", f"greedy-{k}", k, _agents(k), _greedy),
+        System("MARS-k", f"MARS-{k}", k, _agents(k), _trained, mars=True),
+    ]
+    if baselines:
+        baseline_env = lambda config, size, readings: swarm_env(config, size, 1)  # noqa: E731
+        out += [System(name, name, 1, baseline_env, make) for name, make in _BASELINE_POLICIES.items()]
+    out += [
+        System(f"MARS-{j}", f"MARS-{j}", j, _agents(j), _trained, table=False, mars=True)
+        for j in sweep
+        if j not in (1, k)
+    ]
+    return out
+
+
+SYSTEMS = tuple(s.name for s in systems(baselines=False))
+BASELINES = tuple(_BASELINE_POLICIES)
+
+
 def paper_systems(
     size: int, k: int, config: Any, net_params: Any, readings: dict[str, str] | None = None
 ) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
-    """The paper's four systems at one size (Fig. 4): greedy-1, rl-1 (the trained local planner
-    of ``config`` with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with rendez-vous),
-    in the swarm rules' ``readings`` (``swarm_env``)."""
-    one, many = swarm_env(config, size, 1, readings), swarm_env(config, size, k, readings)
-    return {
-        "greedy-1": (one, policies.greedy_policy),
-        "rl-1": (one, policies.trained(config, net_params, one)),
-        "greedy-k": (many, policies.greedy_policy),
-        "MARS-k": (many, policies.trained(config, net_params, many)),
-    }
+    """The paper's four systems at one size (Fig. 4), built: greedy-1, rl-1 (the trained local
+    planner of ``config`` with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with
+    rendez-vous), in the swarm rules' ``readings`` (``swarm_env``)."""
+    return {s.name: s.build(config, net_params, size, readings) for s in systems(k, baselines=False)}
 
 
 def baseline_systems(size: int, config: Any) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
     """``BASELINES`` at one size, one agent each, with Algorithm 1's fallbacks (as rl-1)."""
-    one = swarm_env(config, size, 1)
-    return {
-        "own-cluster-1": (one, policies.own_cluster(one)),
-        "random-1": (one, policies.random_feasible(one)),
-        "untrained-1": (one, policies.trained(config, untrained_params(config), one)),
-    }
+    return {s.name: s.build(config, None, size) for s in systems(1) if s.name in BASELINES}
 
 
 def timed_rollout(
@@ -92,7 +162,7 @@ def timed_rollout(
 
 
 def run_systems(
-    systems: dict[str, tuple[SwarmEnv, policies.Policy]],
+    built: dict[str, tuple[SwarmEnv, policies.Policy]],
     key: jax.Array,
     episodes: int,
     params: EnvParams,
@@ -104,7 +174,7 @@ def run_systems(
     other system with at least i + 1 agents does). Returns per-episode metric arrays.
     """
     return {
-        name: timed_rollout(env, policy, key, episodes, params)[0] for name, (env, policy) in systems.items()
+        name: timed_rollout(env, policy, key, episodes, params)[0] for name, (env, policy) in built.items()
     }
 
 
@@ -136,11 +206,10 @@ def single_agent_report(
     total reward of greedy-1, rl-1 (with Algorithm 1's fallbacks) and the ``BASELINES`` on the
     same unseen mazes, their ratios to greedy-1 (``"<system>/greedy reward"``), and the network's
     infeasible-action rate alone in the training MDP."""
-    params = params or EnvParams()
-    systems = {k: v for k, v in paper_systems(size, 1, config, net_params).items() if k.endswith("-1")}
-    systems.update(baseline_systems(size, config))
+    params = params or eval_params(config)
+    single = {s.name: s.build(config, net_params, size) for s in systems() if s.agents == 1}
     k_mazes, k_train = jax.random.split(key)
-    res = run_systems(systems, k_mazes, episodes, params)
+    res = run_systems(single, k_mazes, episodes, params)
     report = {
         f"{name}/{m}": float(np.mean(res[name][m])) for name in res for m in ("reward", "steps", "fallbacks")
     }
@@ -204,7 +273,7 @@ def make_validator(config: Any, key: jax.Array, episodes: int, steps: int = 50):
     mazes at ``config.size`` (``config``: a ``dqn.DQNConfig``), its ratio to greedy-1's there
     (computed once), and the train-mode infeasible rate. One compilation; used by ``train.py``
     for model selection."""
-    params = EnvParams()
+    params = eval_params(config)
     env = swarm_env(config, config.size, 1)
     train_env = ExplorationEnv(config.env_config())
     network = config.network()

@@ -57,10 +57,11 @@ class GymnaxExploration(_gymnax_env.Environment):
     def step(self, key: jax.Array, state: EnvState, action, params: EnvParams | None = None):
         """One decision, the same maze going on after a dead end (a new maze only when one
         ends): ``(obs, state, reward, done, info)`` under gymnax 0.0.x, ``(obs, state, reward,
-        terminated, truncated, info)`` under 1.x."""
+        terminated, truncated, info)`` under 1.x; ``info`` is ``types.StepInfo`` as a dict."""
         obs, state, reward, done, info = self.env.step(key, state, action, params)
         obs = self._floats(obs)
-        info = {**info, "final_observation": self._floats(info["final_observation"])}
+        # gymnax's info is a dict (its wrappers write into it): the env's record as one.
+        info = {**info.as_dict(), "final_observation": self._floats(info["final_observation"])}
         if SIX_VALUE_STEP:
             return obs, state, reward, info["terminated"], info["truncated"], info
         return obs, state, reward, done, info

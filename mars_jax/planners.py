@@ -62,6 +62,12 @@ def local_plan(grid: jax.Array, pos: jax.Array, cfg: EnvConfig) -> LocalPlan:
     )
 
 
+def expert(plan: LocalPlan) -> jax.Array:
+    """int32[...]: the greedy local planner's cluster of ``plan`` (-1 at a dead end): the
+    demonstrations' action and ``info["final_greedy_action"]``."""
+    return jnp.where(plan.dead_end, -1, plan.greedy_action).astype(jnp.int32)
+
+
 def local_path(plan: LocalPlan, goal: jax.Array, cfg: EnvConfig) -> tuple[jax.Array, jax.Array]:
     """Shortest path (grid coordinates, int32[max_path + 1, 2]) and its length to a local goal."""
     box_goal = goal - plan.origin

@@ -125,7 +125,7 @@ def train_mode_infeasible_rate(
         obs, states, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
             jax.random.split(k, num_envs), states, action, params
         )
-        return (obs, states), 1.0 - info["feasible"].astype(jnp.float32).mean()
+        return (obs, states), 1.0 - info.feasible.astype(jnp.float32).mean()
 
     _, rates = jax.lax.scan(body, (obs, states), jax.random.split(k_steps, num_steps))
     return rates.mean()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import chex
 import jax
@@ -204,3 +204,58 @@ class EnvState:
     # ExplorationEnv (training MDP): the agent's local plan at its current cell, planned when
     # the state was made and handed on to the next decision (leading axis 1). SwarmEnv: None.
     plan: LocalPlan | None = None
+
+
+class _Record:
+    """A step record read like gymnax's info dict: ``info["terminated"]`` is ``info.terminated``."""
+
+    def __getitem__(self, name: str):
+        if name not in self.__dataclass_fields__:
+            raise KeyError(name)
+        return getattr(self, name)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The record as a plain dict (what gymnax's wrappers write into)."""
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+
+@struct.dataclass
+class StepInfo(_Record):
+    """What ``ExplorationEnv.step`` says of a transition (its ``info``; scalars per env).
+
+    terminated / truncated: the local episode ended (coverage, a dead end in the paper's MDP, no
+    reachable frontier) or hit ``max_rounds``; maze_done: the maze ended and a new one follows;
+    feasible / idle: the action's cluster was feasible / a move of 0 steps; new_squares / steps:
+    the move's (not the relocation's); dead_end: the move ended at one (the global planner then
+    walks on); relocation_reward: that walk's Eq. 1 (0 elsewhere); coverage: of the maze played;
+    metrics: its counters after the step; final_observation / final_mask / final_greedy_action:
+    s' of the transition, its frontier mask and the greedy planner's cluster there (-1 at a dead
+    end): after the move, before the relocation and any new maze, or with
+    ``charge_relocation`` after the relocation while the maze goes on."""
+
+    terminated: chex.Array
+    truncated: chex.Array
+    maze_done: chex.Array
+    feasible: chex.Array
+    idle: chex.Array
+    new_squares: chex.Array
+    steps: chex.Array
+    dead_end: chex.Array
+    relocation_reward: chex.Array
+    coverage: chex.Array
+    metrics: Metrics
+    final_observation: chex.Array
+    final_mask: chex.Array
+    final_greedy_action: chex.Array
+
+
+@struct.dataclass
+class SwarmInfo(_Record):
+    """What ``SwarmEnv.step`` says of a round (its ``info``): the maze ended (terminated) or hit
+    ``max_rounds`` (truncated), the swarm's coverage, the round and the counters after it."""
+
+    terminated: chex.Array
+    truncated: chex.Array
+    coverage: chex.Array
+    round: chex.Array
+    metrics: Metrics

@@ -3,6 +3,7 @@ counts, the claims table, interruption and bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -241,3 +242,36 @@ def test_bad_input_from_the_shell_has_no_traceback(tmp_path):
     )
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
     assert "Traceback" not in proc.stderr and not (tmp_path / "o").exists()
+
+
+def test_systems_evaluate_in_the_models_world():
+    """Every system of the registry plays the model's mazes: a model trained on 2-wide
+    corridors with loops is evaluated on 2-wide corridors with loops (the bug it catches: the
+    systems' env rebuilt from the size alone, 1-wide and loop-free), observing its kind."""
+    from mars_jax import dqn
+
+    cfg = dqn.DQNConfig(size=16, width=2, loop_fraction=0.3, observation="features", q_network="cluster")
+    params = evaluation.eval_params(cfg, coverage=0.5)
+    assert params.loop_fraction == 0.3 and params.coverage == 0.5
+    registry = evaluation.systems(3, sweep=(2,))
+    assert [s.name for s in registry] == [*evaluation.SYSTEMS, *evaluation.BASELINES, "MARS-2"]
+    assert [s.label for s in registry[:4]] == ["greedy-1", "rl-1", "greedy-3", "MARS-3"]
+    net_params = cfg.init_params(jax.random.key(0))
+    for system in registry:
+        env, policy = system.build(cfg, net_params, 16, {"stop": "own"})
+        assert (env.cfg.width, env.cfg.thickness, env.cfg.observation) == (2, 1, "features")
+        assert env.cfg.num_agents == system.agents and not env.cfg.train
+        assert env.cfg.stop == ("swarm" if system.name in evaluation.BASELINES else "own")
+    truth = np.asarray(rollout.new_mazes(env, jax.random.key(1), 4, params).truth)
+    free = truth == maps.FREE
+    # 2-wide corridors: every FREE cell lies in a 2x2 block of FREE cells.
+    blocks = free[:, :-1, :-1] & free[:, 1:, :-1] & free[:, :-1, 1:] & free[:, 1:, 1:]
+    covered = np.zeros_like(free)
+    for dr in (0, 1):
+        for dc in (0, 1):
+            covered[:, dr : dr + 15, dc : dc + 15] |= blocks
+    assert (covered | ~free).all()
+    # Loops: the same draws without them open fewer walls.
+    no_loops = evaluation.eval_params(dataclasses.replace(cfg, loop_fraction=0.0), coverage=0.5)
+    loopless = np.asarray(rollout.new_mazes(env, jax.random.key(1), 4, no_loops).truth)
+    assert free.sum() > (loopless == maps.FREE).sum()
