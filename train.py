@@ -341,14 +341,45 @@ class ModelSelector:
 
 
 class Interrupt:
-    """Ctrl-C asks the loop to stop after the current chunk (a second one stops at once)."""
+    """Ctrl-C asks the loop to stop after the current chunk (a second one stops at once), and
+    says so at once.
 
-    def __init__(self):
+    Python runs a signal handler only between bytecodes of the main thread, so a Ctrl-C during
+    a compilation or a jitted chunk (a minute, for the validation's compile) would be handled,
+    and announced, only when it returns. The announcement comes from a thread instead: the
+    interpreter's C-level handler writes each signal to a wakeup socket at once
+    (``signal.set_wakeup_fd``), and the thread, blocked on it, prints while XLA holds no GIL.
+    """
+
+    MESSAGE = "Ctrl-C: stopping after the current chunk and saving a checkpoint (Ctrl-C again stops at once)"
+
+    def __init__(self, stream=None):
         self.requested = False
+        self.stream = stream if stream is not None else sys.stderr
 
     def __enter__(self):
+        import socket
+        import threading
+
         self.old = signal.signal(signal.SIGINT, self._handle)
+        self._read, self._write = socket.socketpair()
+        self._write.setblocking(False)
+        self._old_fd = signal.set_wakeup_fd(self._write.fileno(), warn_on_full_buffer=False)
+        self._thread = threading.Thread(target=self._announce, name="ctrl-c", daemon=True)
+        self._thread.start()
         return self
+
+    def _announce(self):
+        while True:
+            try:
+                data = self._read.recv(64)
+            except OSError:
+                return
+            if not data:  # closed by __exit__
+                return
+            if signal.SIGINT in data:
+                print(f"\n{self.MESSAGE}", file=self.stream, flush=True)
+                return  # once: a second Ctrl-C stops at once, with its own traceback-free exit
 
     def _handle(self, signum, frame):
         if self.requested:
@@ -356,7 +387,11 @@ class Interrupt:
         self.requested = True
 
     def __exit__(self, *exc):
+        signal.set_wakeup_fd(self._old_fd)
         signal.signal(signal.SIGINT, self.old)
+        self._write.close()  # the thread reads the end of the stream and returns
+        self._thread.join(timeout=5)
+        self._read.close()
 
 
 def run_loop(cfg, state, mesh, run_dir: Path, log, selector: ModelSelector, args, wall_before: float):
@@ -487,6 +522,9 @@ def main(argv=None) -> int:
     except FloatingPointError as e:
         print(f"train.py: error: {e}; the last good checkpoint is kept", file=sys.stderr)
         return EXIT_DIVERGED
+    except KeyboardInterrupt:  # before the loop, or a second Ctrl-C in it
+        print("\ntrain.py: stopped by Ctrl-C; the last checkpoint saved, if any, is kept", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

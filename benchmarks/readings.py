@@ -34,10 +34,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import machine, write_json  # noqa: E402
-from mars_jax import checkpoint, evaluation, maze, policies, rollout  # noqa: E402
+from mars_jax import checkpoint, evaluation, maze, rollout  # noqa: E402
 from mars_jax.cli import int_list  # noqa: E402
 from mars_jax.rewards import by_reading  # noqa: E402
-from mars_jax.types import EnvParams  # noqa: E402
 
 RANGES = (10.0, float("inf"))
 STOPS = ("swarm", "own")
@@ -49,10 +48,10 @@ def run_behaviour(cfg, net_params, size, ks, stop, ranges, key, episodes, log):
     """Per (system, k, range): mean of every reward reading and of the steps (one rollout each;
     ranges share a compilation: the range is a traced parameter)."""
     out = {}
-    params0 = EnvParams(max_rounds=40 * size)
-    for system, k in itertools.product(("greedy", "MARS"), ks):
-        env = evaluation.swarm_env(cfg, size, k, {"stop": stop})
-        policy = policies.greedy_policy if system == "greedy" else policies.trained(cfg, net_params, env)
+    params0 = evaluation.eval_params(cfg, max_rounds=40 * size)
+    for name, k in itertools.product(("greedy-k", "MARS-k"), ks):
+        system = {s.name: s for s in evaluation.systems(k, baselines=False)}[name]
+        env, policy = system.build(cfg, net_params, size, {"stop": stop})
         states = rollout.new_mazes(env, key, episodes, params0)
         run = jax.jit(lambda s, p, env=env, policy=policy: rollout.rollout(env, s, p, policy))
         for comm in ranges if k > 1 else ranges[:1]:  # one agent: no rendez-vous
@@ -68,9 +67,9 @@ def run_behaviour(cfg, net_params, size, ks, stop, ranges, key, episodes, log):
                 seconds=time.perf_counter() - start,
             )
             for c in ranges if k == 1 else (comm,):
-                out[f"{system}-{k}@{c}"] = row
+                out[f"{system.label}@{c}"] = row
             reward, seconds = row["reward swarm/total"], row["seconds"]
-            log(f"L={size} stop={stop} {system}-{k} range={comm}: {reward:.0f} ({seconds:.0f} s)")
+            log(f"L={size} stop={stop} {system.label} range={comm}: {reward:.0f} ({seconds:.0f} s)")
     return out
 
 

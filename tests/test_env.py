@@ -431,3 +431,22 @@ def test_batched_step_with_a_partial_auto_reset(partial_reset, ending):
     assert same_maze[~ends].all()  # the others keep their maze, their decisions counted on
     np.testing.assert_array_equal(np.asarray(after.metrics.decisions[:, 0])[ends], 0)
     assert (np.asarray(after.metrics.decisions[:, 0])[~ends] == 6).all()
+
+
+def test_step_info_is_a_typed_record_read_like_a_dict(train_env, swarm_env):
+    """``info`` is ``types.StepInfo`` (``SwarmInfo`` for a round): every field is read by name
+    or as an attribute alike, an unknown name is a KeyError, ``as_dict`` holds every field."""
+    from mars_jax.types import StepInfo, SwarmInfo
+
+    for (env, step), record in ((train_env, StepInfo), (swarm_env, SwarmInfo)):
+        state, params = start(env, corridor_truth(), (22, 5))
+        if isinstance(env, ExplorationEnv):
+            state = env.with_plan(state)
+        info = step(jax.random.key(1), state, jnp.asarray(13 if record is StepInfo else [13]), params)[-1]
+        assert isinstance(info, record)
+        fields = list(record.__dataclass_fields__)
+        assert list(info.as_dict()) == fields
+        for name in fields:
+            chex.assert_trees_all_equal(info[name], getattr(info, name))
+        with pytest.raises(KeyError):
+            info["no_such_field"]

@@ -191,6 +191,7 @@ def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config, capsys):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == cli.EXIT_INTERRUPTED, err
     assert "checkpoint saved" in out and "--resume" in out
+    assert err.count(train_cli.Interrupt.MESSAGE) == 1, err  # said once, when it came
     saved = checkpoint.manager(run_dir / "checkpoints").latest_step()
     assert saved is not None and saved >= 2
     rows = [json.loads(ln) for ln in metrics.read_text().splitlines()]
@@ -248,3 +249,38 @@ def test_shipped_configs_and_model_load():
     space = ExplorationEnv(cfg.env_config()).observation_space()
     q = cfg.network().apply(params, np.zeros((2, *space.shape), space.dtype))
     assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
+
+
+def test_ctrl_c_is_announced_from_its_own_thread():
+    """The first SIGINT sets ``requested`` and prints the message from the wakeup-socket thread
+    (so it comes while the main thread sits in XLA too); the second raises KeyboardInterrupt;
+    the old handler is back afterwards. (By hand, during the default run's first chunk: the
+    message 0.0 s after the signal, the chunk's end 143 s later.)"""
+    import io
+
+    stream = io.StringIO()
+    before = signal.getsignal(signal.SIGINT)
+    with train_cli.Interrupt(stream) as interrupt:
+        os.kill(os.getpid(), signal.SIGINT)
+        deadline = time.time() + 10
+        while train_cli.Interrupt.MESSAGE not in stream.getvalue() and time.time() < deadline:
+            time.sleep(0.01)
+        assert interrupt.requested
+        assert stream.getvalue().count(train_cli.Interrupt.MESSAGE) == 1
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_ctrl_c_before_the_loop_is_one_line(monkeypatch, capsys, tiny_config, tmp_path):
+    """A Ctrl-C while the run is being set up (or a second one in the loop) ends with exit code
+    130 and one line, no traceback."""
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_cli, "restore_or_start", interrupted)
+    assert run_main("--config", tiny_config, "--run-dir", tmp_path / "run") == cli.EXIT_INTERRUPTED
+    err = capsys.readouterr().err
+    assert "stopped by Ctrl-C" in err and "Traceback" not in err
