@@ -500,20 +500,21 @@ def test_demonstration_weight_schedule():
 
 
 def test_iteration_weighs_the_demonstrations_by_the_schedule_at_its_transitions():
-    """Two configs that differ only in the schedule (3 -> 1 over 4 x 8 transitions, and 1
-    throughout), one iteration from the same state: the same batch and margin term, and losses
-    apart by (w(8) - 1) x margin, w(8) = 2.5 (the weight at the transitions collected so far)."""
-    base = dict(
+    """One iteration of a config whose weight falls 3 -> 1 over 32 transitions, from the same
+    state but for the transitions counted so far (0 and 32; epsilon constant, so the actions,
+    the batch and the margin term are the same): the losses lie (w(8) - w(40)) x margin apart,
+    w(8) = 2.5 and w(40) = 1 (the weight at the transitions collected, 8 more each)."""
+    cfg = LookupConfig(
         size=15, num_envs=8, maze_bank=8, buffer_size=64, learning_starts=8, batch_size=8,
-        grad_steps_per_iter=1, observation="features", q_network="cluster", demo_weight_end=1.0,
+        grad_steps_per_iter=1, observation="features", q_network="cluster", epsilon_start=1.0,
+        epsilon_end=1.0, demo_weight=3.0, demo_weight_end=1.0, demo_decay_steps=32,
     )  # fmt: skip
-    ramp = LookupConfig(**base, demo_weight=3.0, demo_decay_steps=32)
-    flat = LookupConfig(**base, demo_weight=1.0)
-    state = jax.jit(dqn.make_init(flat))(jax.random.key(0))
-    state = state.replace(params=ONLINE, target_params=TARGET, opt_state=dqn.optimizer(flat).init(ONLINE))
-    _, m_ramp = jax.jit(dqn.make_iteration(ramp))(state)
-    _, m_flat = jax.jit(dqn.make_iteration(flat))(state)
-    assert float(m_ramp["learned"]) == 1.0 and float(m_ramp["demo_loss"]) > 0
-    assert float(m_ramp["demo_loss"]) == float(m_flat["demo_loss"])
-    gap = float(m_ramp["loss"] - m_flat["loss"])
-    assert gap == pytest.approx(1.5 * float(m_flat["demo_loss"]), rel=1e-5)
+    state = jax.jit(dqn.make_init(cfg))(jax.random.key(0))
+    state = state.replace(params=ONLINE, target_params=TARGET, opt_state=dqn.optimizer(cfg).init(ONLINE))
+    iteration = jax.jit(dqn.make_iteration(cfg))
+    _, early = iteration(state)
+    _, late = iteration(state.replace(env_steps=jnp.int32(32)))
+    assert float(early["learned"]) == 1.0 and float(early["demo_loss"]) > 0
+    assert float(early["demo_loss"]) == float(late["demo_loss"])
+    gap = float(early["loss"] - late["loss"])
+    assert gap == pytest.approx(1.5 * float(late["demo_loss"]), rel=1e-5)

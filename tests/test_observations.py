@@ -170,3 +170,33 @@ def test_observation_space_follows_the_kind(kind):
         ExplorationEnv(size=15, observation="pixels")
     with pytest.raises(ValueError, match="path_bound must be below 255, got 255"):
         ExplorationEnv(size=15, observation="distance", path_bound=255)
+
+
+@pytest.mark.parametrize("name", observations.KINDS)
+def test_each_kind_record_holds_together(name, visited_states):
+    """The record of a kind (``observations.KIND``) agrees with itself on real states: its
+    ``observe`` gives its ``shape`` and ``dtype`` inside its ``bounds``, its ``network_input``
+    gives ``input_shape`` in float32 inside ``input_bounds``; a kind that does not need the
+    plan observes without one; a CNN is refused on a kind that is not ``spatial``."""
+    from mars_jax import dqn, kinds
+
+    assert tuple(observations.KIND) == kinds.KINDS
+    env, _, _, states = visited_states
+    kind = observations.kind(name)
+    assert kind.name == name
+    c = env.cfg
+    for i in range(0, 72, 9):
+        s = _state(states, i)
+        grid, pos = s.agents.map[0], s.agents.pos[0]
+        plan = None if not kind.needs_plan else _state(s.plan, 0)
+        obs = kind.observe(grid, pos, plan, c.window, c.clusters_per_side, c.path_bound, c.lidar_range)
+        assert obs.shape == kind.shape(c.window, c.clusters_per_side) and obs.dtype == kind.dtype
+        assert kind.bounds[0] <= float(obs.min()) and float(obs.max()) <= kind.bounds[1]
+        x = observations.network_input(name, obs, c.path_bound)
+        assert x.shape == kind.input_shape(c.window, c.clusters_per_side) and x.dtype == jnp.float32
+        assert kind.input_bounds[0] <= float(x.min()) and float(x.max()) <= kind.input_bounds[1]
+    if not kind.spatial:
+        with pytest.raises(ValueError, match="q_network cnn needs a map observation"):
+            dqn.DQNConfig(observation=name, q_network="cnn")
+    with pytest.raises(ValueError, match="observation must be one of"):
+        observations.kind("pixels")

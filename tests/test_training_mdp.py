@@ -135,20 +135,20 @@ def test_a_truncation_at_a_dead_end_bootstraps_only_unmasked(collected):
 
 def test_masked_actions_are_frontier_clusters_or_the_own_cluster(collected):
     """Epsilon 1: with the mask every action is a uniform pick among the frontier clusters of
-    the state it was taken in, or the own cluster (12) at a dead end; the first decision of
-    every env is at a dead end."""
+    the state it was taken in, or the own cluster (12) at a dead end (the first decision of
+    every env is at one); unmasked, among the feasible clusters (``explore_feasible`` 1)."""
     cfg, s0, data, steps, _ = collected
-    if not cfg.action_mask:
-        pytest.skip("the unmasked run explores among the feasible clusters")
     picked = np.zeros(25, int)
     for t, (*_, before) in enumerate(steps):
-        frontier = np.asarray(before.plan.frontier[:, 0])
+        allowed = np.asarray((before.plan.frontier if cfg.action_mask else before.plan.feasible)[:, 0])
         action = data.action[t]
-        has_move = frontier.any(-1)
-        np.testing.assert_array_equal(action[~has_move], 12, err_msg=f"t={t}")
-        assert frontier[has_move, action[has_move]].all(), t
+        has_move = allowed.any(-1)
+        if cfg.action_mask:
+            np.testing.assert_array_equal(action[~has_move], 12, err_msg=f"t={t}")
+        assert allowed[has_move, action[has_move]].all(), t
         np.add.at(picked, action[has_move], 1)
-    assert (data.action[0] == 12).all()  # every env starts at a dead end
+    if cfg.action_mask:
+        assert (data.action[0] == 12).all()  # every env starts at a dead end
     assert (picked > 0).sum() >= 2  # more than one cluster was drawn
 
 
