@@ -172,8 +172,8 @@ def select_actions(
     with ``action_mask`` the argmax among the frontier clusters (the agent's own cluster,
     ``EnvConfig.own_cluster``, where there is none: a dead end), else the plain argmax. With
     probability ``eps`` an env explores instead: with ``action_mask`` a uniform frontier cluster
-    (the own cluster at a dead end); without, a uniform
-    feasible cluster with probability ``explore_feasible`` and a uniform one otherwise."""
+    (the own cluster at a dead end); without, a uniform feasible cluster with probability
+    ``explore_feasible`` and a uniform one otherwise."""
     k_explore, k_random, k_feasible, k_kind = keys
     n, a_dim = q.shape
     own = config.env_config().own_cluster
