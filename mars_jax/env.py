@@ -30,6 +30,17 @@ def _set(tree, i, value):
     return jax.tree_util.tree_map(lambda x, v: x.at[i].set(v), tree, value)
 
 
+def _per_agent(fn, *args):
+    """``fn`` of each agent (``args`` stacked over k agents, or None), stacked again: one call
+    per agent rather than ``jax.vmap`` over them. Under the envs' ``vmap`` an inner ``vmap``
+    would batch the searches' own batching rules (``batching.whole_batch``) as plain code, and
+    the local plan of a batch of envs then cost about 3x (a probe at 16 x 100x100: 3.0 against
+    about 0.9 ms); one call per agent keeps each batched over the envs by its rule."""
+    k = jax.tree_util.tree_leaves(args)[0].shape[0]
+    outs = [fn(*jax.tree_util.tree_map(lambda x, i=i: x[i], args)) for i in range(k)]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *outs)
+
+
 def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentState:
     """Agents at ``starts`` int32[k, 2] with their first scan in their maps."""
     k = starts.shape[0]
@@ -127,14 +138,15 @@ class _Base:
         """[k, *observation_shape]: each agent's observation of kind ``cfg.observation``
         (``observations``: int8 cell codes, uint8 codes and path lengths, or float32 features)."""
         plans = self.local_plans(state) if observations.kind(self.cfg.observation).needs_plan else None
-        return jax.vmap(self.view)(state.agents.map, state.agents.pos, plans)
+        return _per_agent(self.view, state.agents.map, state.agents.pos, plans)
 
     def local_plans(self, state: EnvState) -> planners.LocalPlan:
         """Every agent's ``planners.local_plan`` (leading axis k): the one the state carries
         (``ExplorationEnv``) or planned now."""
         if state.plan is not None:
             return state.plan
-        return jax.vmap(lambda g, p: planners.local_plan(g, p, self.cfg))(state.agents.map, state.agents.pos)
+        plan = lambda g, p: planners.local_plan(g, p, self.cfg)  # noqa: E731
+        return _per_agent(plan, state.agents.map, state.agents.pos)
 
     def action_mask(self, state: EnvState) -> jax.Array:
         """bool[k, A]: feasible cluster actions of each agent."""
@@ -201,6 +213,15 @@ class SwarmEnv(_Base):
         state = self.new_maze(key, params)
         return self.observe(state), state
 
+    def with_plans(self, state: EnvState) -> EnvState:
+        """``state`` carrying every agent's local plan at the start of a round, so that the
+        observation, the policy's masks and the round share one plan per agent: ``observe``,
+        ``frontier_mask`` and the others read it, and with one agent ``turn`` plays it (nothing
+        changes an agent's map between the round's start and its only turn). With k agents a
+        teammate's move may merge maps before an agent's turn, so ``turn`` plans again.
+        ``play_round`` hands the state back without it."""
+        return state.replace(plan=self.local_plans(state.replace(plan=None)))
+
     def own_explored(self, agent_maps: jax.Array, state: EnvState, params: EnvParams) -> jax.Array:
         """bool[...]: each map (``agent_maps`` int8[..., L, L]) knows the coverage threshold of the
         maze's FREE cells (a map holds only true cells, so its FREE cells are known FREE cells)."""
@@ -215,7 +236,10 @@ class SwarmEnv(_Base):
             explored = self.own_explored(agent.map, state, params)
         else:
             explored = self.explored(state.free_known, state.free_total, params)
-        plan = planners.local_plan(agent.map, agent.pos, cfg)
+        if state.plan is not None and cfg.num_agents == 1:  # the round's plan (``with_plans``)
+            plan = _index(state.plan, i)
+        else:  # a teammate's move this round may have changed the agent's map: plan again
+            plan = planners.local_plan(agent.map, agent.pos, cfg)
         choice = self._choose(agent, plan, action)
         path, steps, acts = self._route(choice, plan, explored)
         agent = choice.agent
@@ -300,6 +324,8 @@ class SwarmEnv(_Base):
     def play_round(self, state: EnvState, actions: jax.Array, params: EnvParams):
         """One round without automatic reset: (state, rewards float32[k], terminated, truncated)."""
         actions = jnp.asarray(actions, jnp.int32)
+        if self.cfg.num_agents > 1:  # turn plans again (``with_plans``): no plans in the loop's carry
+            state = state.replace(plan=None)
 
         def body(i, carry):
             s, agent_rewards = carry
@@ -312,7 +338,7 @@ class SwarmEnv(_Base):
             agent_rewards = reward[None]
         else:
             state, agent_rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
-        state = state.replace(round=state.round + 1)
+        state = state.replace(round=state.round + 1, plan=None)
         terminated = self.ended(state, params)
         truncated = ~terminated & (state.round >= params.max_rounds)
         return state, agent_rewards, terminated, truncated

@@ -46,8 +46,9 @@ def rollout(
     """
 
     def one_round(state):
-        actions = policy(env.observe(state), state)
-        state, _, terminated, truncated = env.play_round(state, actions, params)
+        planned = env.with_plans(state)  # one plan per agent: the observation, masks and turn
+        actions = policy(env.observe(planned), planned)
+        state, _, terminated, truncated = env.play_round(planned, actions, params)
         return state, terminated, truncated
 
     def cond(carry):

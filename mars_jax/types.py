@@ -202,7 +202,8 @@ class EnvState:
     round: chex.Array  # int32 rounds (or decisions) so far in this maze
     key: chex.Array  # PRNG key used for the next reset
     # ExplorationEnv (training MDP): the agent's local plan at its current cell, planned when
-    # the state was made and handed on to the next decision (leading axis 1). SwarmEnv: None.
+    # the state was made and handed on to the next decision (leading axis 1). SwarmEnv: None, or
+    # within a round the plans of its start (``SwarmEnv.with_plans``; k on the leading axis).
     plan: LocalPlan | None = None
 
 

@@ -450,3 +450,38 @@ def test_step_info_is_a_typed_record_read_like_a_dict(train_env, swarm_env):
             chex.assert_trees_all_equal(info[name], getattr(info, name))
         with pytest.raises(KeyError):
             info["no_such_field"]
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_a_round_played_from_its_plans_equals_one_planned_in_turn(k):
+    """``SwarmEnv.with_plans``: the plans are each agent's ``local_plan`` (the ``vmap`` over
+    agents it replaces, leaf for leaf), and a round played from them, with a policy that reads
+    them (random feasible clusters), ends in the same state bit for bit as one without (with
+    one agent ``turn`` plays the carried plan; with more it plans again), over 12 rounds of 6
+    envs; the state comes back without plans."""
+    from mars_jax import planners, policies
+
+    env = SwarmEnv(size=31, num_agents=k, observation="features")
+    params = env.default_params
+    states = jax.vmap(lambda key: env.new_maze(key, params))(jax.random.split(jax.random.key(k), 6))
+    policy = policies.random_feasible(env)
+
+    def one(state, planned: bool):
+        start = env.with_plans(state) if planned else state
+        actions = policy(env.observe(start), start)
+        return env.play_round(start, actions, params)[0]
+
+    rounds = jax.jit(jax.vmap(lambda s, p=True: one(s, p)))
+    plain = jax.jit(jax.vmap(lambda s: one(s, False)))
+    plans = jax.jit(jax.vmap(env.with_plans))(states).plan
+    by_vmap = jax.jit(jax.vmap(jax.vmap(lambda g, p: planners.local_plan(g, p, env.cfg))))(
+        states.agents.map, states.agents.pos
+    )
+    chex.assert_trees_all_equal(plans, by_vmap)
+    a = b = states
+    for _ in range(12):
+        a, b = rounds(a), plain(b)
+        assert a.plan is None
+        for x, y in zip(_leaves(a), _leaves(b), strict=True):
+            np.testing.assert_array_equal(x, y)
+    assert int(a.metrics.decisions.sum()) == 6 * 12 * k
