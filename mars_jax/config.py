@@ -133,11 +133,12 @@ class DQNConfig:
     def num_iterations(self) -> int:
         return max(1, self.total_steps // self.steps_per_iter)
 
-    def env_config(self, train: bool = True, num_agents: int = 1, **readings) -> EnvConfig:
+    def env_config(self, train: bool = True, num_agents: int = 1, **overrides) -> EnvConfig:
         """The environment this config trains in (``ENV_CONFIG_KEYS``; with ``train=False``,
-        ``num_agents`` and the swarm rules' ``readings``, the one it is evaluated in)."""
-        keys = {k: getattr(self, k) for k in ENV_CONFIG_KEYS}
-        return EnvConfig(**keys, num_agents=num_agents, train=train, **readings)
+        ``num_agents`` and ``overrides`` of other ``EnvConfig`` fields, such as another size or
+        the swarm rules' readings, one it is evaluated in)."""
+        keys = {k: getattr(self, k) for k in ENV_CONFIG_KEYS} | overrides
+        return EnvConfig(**keys, num_agents=num_agents, train=train)
 
     def env_params(self, params: EnvParams | None = None) -> EnvParams:
         """``params`` (default ``EnvParams()``) with this run's ``ENV_PARAMS_KEYS`` (coverage,

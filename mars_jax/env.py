@@ -34,8 +34,8 @@ def _per_agent(fn, *args):
     """``fn`` of each agent (``args`` stacked over k agents, or None), stacked again: one call
     per agent rather than ``jax.vmap`` over them. Under the envs' ``vmap`` an inner ``vmap``
     would batch the searches' own batching rules (``batching.whole_batch``) as plain code, and
-    the local plan of a batch of envs then cost about 3x (a probe at 16 x 100x100: 3.0 against
-    about 0.9 ms); one call per agent keeps each batched over the envs by its rule."""
+    the local plans of a batch of envs then cost about 4x (a probe at 16 x 100x100: 3.0 against
+    0.8 ms); one call per agent keeps each batched over the envs by its rule."""
     k = jax.tree_util.tree_leaves(args)[0].shape[0]
     outs = [fn(*jax.tree_util.tree_map(lambda x, i=i: x[i], args)) for i in range(k)]
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *outs)

@@ -38,8 +38,7 @@ def swarm_env(config: Any, size: int, k: int, readings: dict[str, str] | None = 
     ``dqn.DQNConfig``: its observation, corridor width and wall thickness), in the swarm rules'
     ``readings`` (``EnvConfig`` fields ``new_squares`` / ``step_cost`` / ``stop``; SPEC's by
     default)."""
-    cfg = dataclasses.replace(config, size=size)
-    return SwarmEnv(cfg.env_config(train=False, num_agents=k, **(readings or {})))
+    return SwarmEnv(config.env_config(train=False, num_agents=k, size=size, **(readings or {})))
 
 
 def eval_params(config: Any, **overrides) -> EnvParams:
@@ -127,20 +126,6 @@ SYSTEMS = tuple(s.name for s in systems(baselines=False))
 BASELINES = tuple(_BASELINE_POLICIES)
 
 
-def paper_systems(
-    size: int, k: int, config: Any, net_params: Any, readings: dict[str, str] | None = None
-) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
-    """The paper's four systems at one size (Fig. 4), built: greedy-1, rl-1 (the trained local
-    planner of ``config`` with Algorithm 1's fallbacks), greedy-k and MARS-k (k agents with
-    rendez-vous), in the swarm rules' ``readings`` (``swarm_env``)."""
-    return {s.name: s.build(config, net_params, size, readings) for s in systems(k, baselines=False)}
-
-
-def baseline_systems(size: int, config: Any) -> dict[str, tuple[SwarmEnv, policies.Policy]]:
-    """``BASELINES`` at one size, one agent each, with Algorithm 1's fallbacks (as rl-1)."""
-    return {s.name: s.build(config, None, size) for s in systems(1) if s.name in BASELINES}
-
-
 def timed_rollout(
     env: SwarmEnv,
     policy: policies.Policy,
@@ -218,7 +203,7 @@ def single_agent_report(
             report[f"{name}/greedy reward"] = report[f"{name}/reward"] / report["greedy-1/reward"]
     report["rl/greedy reward"] = report["rl-1/greedy reward"]
     report["random/greedy reward"] = report["random-1/greedy reward"]
-    train_env = ExplorationEnv(dataclasses.replace(config, size=size).env_config())
+    train_env = ExplorationEnv(config.env_config(size=size))
     rate = jax.jit(
         lambda k: policies.train_mode_infeasible_rate(
             train_env, params, config.network(), net_params, k, episodes, infeasible_steps, config.action_mask

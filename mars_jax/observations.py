@@ -154,6 +154,10 @@ def _map_input_shape(window: int, per_side: int) -> tuple[int, ...]:
     return (window, window, maps.NUM_CHANNELS)
 
 
+def _cluster_shape(window: int, per_side: int) -> tuple[int, ...]:
+    return (per_side * per_side, NUM_FEATURES)  # the features are their own network input
+
+
 @dataclasses.dataclass(frozen=True)
 class Kind:
     """One observation kind. ``shape(window, per_side)`` / ``input_shape(...)``: one agent's
@@ -196,7 +200,7 @@ KIND: dict[str, Kind] = {
     "distance": Kind(
         name="distance",
         dtype=jnp.dtype(jnp.uint8),
-        bounds=(0, 255),  # codes in [0, 2], path lengths up to path_bound or 255: one box for both
+        bounds=(0, DISTANCE_BYTE),  # codes in [0, 2], path lengths up to path_bound or 255: one box
         input_bounds=(0.0, 1.0),
         needs_plan=True,
         spatial=True,
@@ -216,8 +220,8 @@ KIND: dict[str, Kind] = {
         input_bounds=(-1.0, 1.0),
         needs_plan=True,
         spatial=False,
-        shape=lambda window, per_side: (per_side * per_side, NUM_FEATURES),
-        input_shape=lambda window, per_side: (per_side * per_side, NUM_FEATURES),
+        shape=_cluster_shape,
+        input_shape=_cluster_shape,
         observe=cluster_features,
         network_input=lambda obs, path_bound: obs,
         compact=lambda obs: {"features": obs.astype(jnp.float16)},  # a relative error below 1e-3
