@@ -4,6 +4,7 @@ jitted iterations on 15x15 mazes (finite loss, parameters move, no retracing).""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import chex
 import flax.linen as nn
@@ -11,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from tiny import small_config
+from tiny import OPTIMISED, small_config
 
 from mars_jax import dqn, networks, replay
 
@@ -282,7 +283,7 @@ def test_short_run_learns_to_avoid_infeasible_actions():
     train = dqn.make_train(cfg)
     env = dqn.make_env(cfg)
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=OPTIMISED)
     def before_after(key):
         start = init(key)
         end, metrics = train(key)

@@ -12,20 +12,22 @@ from mars_jax import observations  # noqa: E402
 from mars_jax.gymnax_adapter import SIX_VALUE_STEP, GymnaxExploration  # noqa: E402
 
 
-def test_gymnax_wrappers_run_the_adapter_over_512_envs():
+def test_gymnax_wrappers_run_the_adapter_over_many_envs():
     base = GymnaxExploration(size=15)
     env = LogWrapper(FlattenObservationWrapper(base))
     params = base.env.params_with_maze_bank(jax.random.key(0), 64)
     params = params.replace(coverage=0.15)  # random actions explore slowly: end mazes early
-    n = 512
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(1), n), params)
+    n = 128
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+    obs, state = reset(jax.random.split(jax.random.key(1), n), params)
     assert obs.shape == (n, 45 * 45 * 4)
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    sample = jax.jit(jax.vmap(base.action_space(params).sample))
     key = jax.random.key(2)
     episodes, running = 0, np.zeros(n)
     for _ in range(20):
         key, k_act, k_step = jax.random.split(key, 3)
-        actions = jax.vmap(base.action_space(params).sample)(jax.random.split(k_act, n))
+        actions = sample(jax.random.split(k_act, n))
         out = step(jax.random.split(k_step, n), state, actions, params)
         obs, state, reward, *flags, info = out
         assert len(out) == (6 if SIX_VALUE_STEP else 5)

@@ -13,7 +13,7 @@ import numpy as np
 import optax
 import pytest
 from corridors import start_in_corridors
-from tiny import small_config
+from tiny import OPTIMISED, small_config
 
 from mars_jax import config as config_lib
 from mars_jax import dqn, observations, replay
@@ -341,7 +341,7 @@ def test_masked_feature_agent_learns_to_agree_with_greedy():
         demo_weight_end=1.0,
         max_rounds=60,
     )
-    _, metrics = jax.jit(dqn.make_train(cfg))(jax.random.key(0))
+    _, metrics = jax.jit(dqn.make_train(cfg), compiler_options=OPTIMISED)(jax.random.key(0))
     agree = np.asarray(metrics["agree"])
     # The base rate along the greedy planner's own walks in the same MDP.
     env = dqn.make_env(cfg)

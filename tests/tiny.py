@@ -1,6 +1,11 @@
 """The tiny training config the train.py tests share (15x15 mazes, 4 envs, a 2/4-filter CNN):
 one compilation serves every test that uses it (the other keys only steer the host loop)."""
 
+# For the few tests that run long (short learning runs): XLA's full optimisation for that one
+# program, against conftest's level 0 for the rest. A learning run of 150 iterations on 2 cores:
+# 80 s compile + 81 s run at level 0, 94 + 19 s here (2026-12-18), the same results.
+OPTIMISED = {"xla_backend_optimization_level": 3}
+
 TINY = {
     "size": 15,
     "num_envs": 4,
