@@ -216,10 +216,15 @@ class SwarmEnv(_Base):
     def with_plans(self, state: EnvState) -> EnvState:
         """``state`` carrying every agent's local plan at the start of a round, so that the
         observation, the policy's masks and the round share one plan per agent: ``observe``,
-        ``frontier_mask`` and the others read it, and with one agent ``turn`` plays it (nothing
-        changes an agent's map between the round's start and its only turn). With k agents a
-        teammate's move may merge maps before an agent's turn, so ``turn`` plans again.
-        ``play_round`` hands the state back without it."""
+        ``frontier_mask`` and the others read it, and ``play_round`` plays it.
+
+        When a plan is still valid at its agent's turn: a plan is a function of the agent's
+        map and cell. The cell changes only in the agent's own turn, and the map only by its own
+        walk or by a rendez-vous, which merges the maps of agents within ``comm_range`` after
+        each turn. So agent i's round-start plan is valid at its turn unless, after one of the
+        turns before it in this round, some teammate was within range of it (the merge may
+        have added cells); then ``turn`` plans again (only there: ``planners.replan``). With
+        one agent the plan is always valid. ``play_round`` hands the state back without it."""
         return state.replace(plan=self.local_plans(state.replace(plan=None)))
 
     def own_explored(self, agent_maps: jax.Array, state: EnvState, params: EnvParams) -> jax.Array:
@@ -228,18 +233,23 @@ class SwarmEnv(_Base):
         known = jnp.sum(agent_maps == maps.FREE, axis=(-2, -1), dtype=jnp.int32)
         return self.explored(known, state.free_total, params)
 
-    def turn(self, state: EnvState, i: jax.Array, action: jax.Array, params: EnvParams):
-        """Agent ``i`` decides and moves (Algorithm 1's loop body). Returns (state, reward)."""
+    def turn(self, state: EnvState, i: jax.Array, action: jax.Array, params: EnvParams, stale=None):
+        """Agent ``i`` decides and moves (Algorithm 1's loop body). Returns (state, reward).
+
+        The plan is the state's (``with_plans``) unless ``stale[i]`` (bool[k]: the agent may
+        have merged maps since it was made) or the state carries none; then it plans now."""
         cfg = self.cfg
         agent: AgentState = _index(state.agents, i)
         if cfg.stop == "own":
             explored = self.own_explored(agent.map, state, params)
         else:
             explored = self.explored(state.free_known, state.free_total, params)
-        if state.plan is not None and cfg.num_agents == 1:  # the round's plan (``with_plans``)
-            plan = _index(state.plan, i)
-        else:  # a teammate's move this round may have changed the agent's map: plan again
+        if state.plan is None:
             plan = planners.local_plan(agent.map, agent.pos, cfg)
+        elif stale is None:  # the round's plan (``with_plans``)
+            plan = _index(state.plan, i)
+        else:  # the round's plan unless a rendez-vous since may have changed the agent's map
+            plan = planners.replan(stale[i], agent.map, agent.pos, _index(state.plan, i), cfg)
         choice = self._choose(agent, plan, action)
         path, steps, acts = self._route(choice, plan, explored)
         agent = choice.agent
@@ -324,20 +334,22 @@ class SwarmEnv(_Base):
     def play_round(self, state: EnvState, actions: jax.Array, params: EnvParams):
         """One round without automatic reset: (state, rewards float32[k], terminated, truncated)."""
         actions = jnp.asarray(actions, jnp.int32)
-        if self.cfg.num_agents > 1:  # turn plans again (``with_plans``): no plans in the loop's carry
-            state = state.replace(plan=None)
+        k = self.cfg.num_agents
+        others = ~jnp.eye(k, dtype=bool)
 
         def body(i, carry):
-            s, agent_rewards = carry
-            s, r = self.turn(s, i, actions[i], params)
-            return s, agent_rewards.at[i].set(r)
+            s, agent_rewards, stale = carry
+            s, r = self.turn(s, i, actions[i], params, stale)
+            # Agents within range of a teammate after this turn merged maps: their plans may be stale.
+            met = jnp.any(moves.in_range(s.agents.pos, params.comm_range) & others, axis=1)
+            return s, agent_rewards.at[i].set(r), stale | met
 
-        k = self.cfg.num_agents
         if k == 1:  # a static index: the agent's arrays are updated in place, not sliced and set
             state, reward = self.turn(state, 0, actions[0], params)
             agent_rewards = reward[None]
         else:
-            state, agent_rewards = jax.lax.fori_loop(0, k, body, (state, jnp.zeros(k, jnp.float32)))
+            init = (state, jnp.zeros(k, jnp.float32), jnp.zeros(k, bool))
+            state, agent_rewards, _ = jax.lax.fori_loop(0, k, body, init)
         state = state.replace(round=state.round + 1, plan=None)
         terminated = self.ended(state, params)
         truncated = ~terminated & (state.round >= params.max_rounds)

@@ -56,6 +56,58 @@ def crop(grid: jax.Array, center: jax.Array, size: int, fill: int = WALL) -> jax
     return jnp.where(inside, vals, jnp.asarray(fill, grid.dtype))
 
 
+def sliced_crop(grid: jax.Array, center: jax.Array, size: int, fill: int = WALL) -> jax.Array:
+    """``crop``, made as one slice of the grid padded with ``fill``: under ``jax.vmap`` that is
+    one window copied per item instead of one gathered index per cell (a 65x65 int8 crop of
+    512 maps of 100x100: 1.9 -> 0.7 ms in a probe), for crops whose every cell is read."""
+    if size % 2 != 1:
+        raise ValueError(f"crop size must be odd, got {size}")
+    half = size // 2
+    padded = jnp.pad(grid, half, constant_values=jnp.asarray(fill, grid.dtype))
+    start = jnp.asarray(center, jnp.int32)
+    return jax.lax.dynamic_slice(padded, (start[0], start[1]), (size, size))
+
+
+def box_sums(mask: jax.Array, radius: int) -> jax.Array:
+    """int32[H - 2 radius, W - 2 radius]: how many cells of ``mask`` (bool[H, W]) lie in the
+    (2 radius + 1)^2 square centred on each cell at least ``radius`` from the border. Separable
+    sums of widths 1, 2, 4, ... (shifted adds; no reduce-window or matmul)."""
+    width = 2 * radius + 1
+    out = mask.astype(jnp.int32)
+    for axis in (0, 1):
+        n = out.shape[axis]
+        sums, k = {1: out}, 1
+        while 2 * k <= width:  # sums[2k][i] = sum over cells i .. i + 2k - 1
+            prev, m = sums[k], sums[k].shape[axis]
+            sums[2 * k] = _shift(prev, 0, m - k, axis) + _shift(prev, k, m, axis)
+            k *= 2
+        total, done = None, 0
+        for k in sorted(sums, reverse=True):  # width in binary: widest pieces first
+            if width - done >= k:
+                part = _shift(sums[k], done, done + n - width + 1, axis)
+                total = part if total is None else total + part
+                done += k
+        out = total
+    return out
+
+
+def _shift(x: jax.Array, start: int, stop: int, axis: int) -> jax.Array:
+    return jax.lax.slice_in_dim(x, start, stop, axis=axis)
+
+
+def known_cells(grid: jax.Array) -> jax.Array:
+    """int32: the cells of ``grid`` (int8[H, W] codes) that are not UNKNOWN. With W a multiple
+    of 4 the codes are read four to a uint32 word (a code is 0, 1 or 2, so a byte is known when
+    it or its half is odd): a quarter of the reduction, and no float copy of the map."""
+    h, w = grid.shape
+    if w % 4:
+        return jnp.sum(grid != UNKNOWN, dtype=jnp.int32)
+    words = jax.lax.bitcast_convert_type(grid.reshape(h, w // 4, 4), jnp.uint32)
+    ones = (words | (words >> 1)) & jnp.uint32(0x01010101)  # one bit per known byte
+    per_word = (ones * jnp.uint32(0x01010101)) >> 24  # the four bytes summed into the top one
+    return jnp.sum(per_word.astype(jnp.int32))
+
+
 def local_window(grid: jax.Array, pos: jax.Array, size: int = WINDOW_SIZE) -> jax.Array:
     """The agent's local map: int8[size, size] centred on ``pos``; outside the grid is WALL."""
     return crop(grid, pos, size, WALL)

@@ -11,7 +11,8 @@ Both take the environment's observations as they are (``observation``: the kind,
   into its 9x9 clusters (a 9x9, stride-9 layer), a feature observation [B, 25, F] is already
   one row per cluster; then 3x3 layers on the 5x5 grid (LayerNorm, residual) and a head shared
   by all clusters, so cluster a's Q-value is computed where cluster a is. Optionally dueling:
-  Q = V + A - mean(A).
+  Q = V + A - mean(A). The grid layers run as XLA's convolution by default (``GridConv``;
+  the parameters are those of a Dense over 3x3 patches, the layout of earlier models).
 """
 
 from __future__ import annotations
@@ -95,6 +96,33 @@ class QNetwork(nn.Module):
         return nn.Dense(self.num_actions, dtype=self.dtype)(x).astype(jnp.float32)
 
 
+class GridConv(nn.Module):
+    """A SAME 3x3 convolution on the clusters' grid [B, S, S, C] -> [B, S, S, features], with
+    the parameters of a ``Dense`` over the flattened 3x3 patches (kernel [9 C, features] in
+    (row, col, channel) order). ``"xla"`` runs XLA's convolution on the kernel reshaped to
+    HWIO (on CPU a tenth of the patches' copies: the whole forward pass 2.1x faster at 512
+    envs, 1.6x at 16; docs/benchmarks.md); ``"im2col"`` the padded patches times the kernel.
+    The two agree to float rounding (about 1e-6)."""
+
+    features: int
+    implementation: str = "xla"
+
+    @nn.compact
+    def __call__(self, h: jax.Array) -> jax.Array:
+        c = h.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (9 * c, self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        if self.implementation == "xla":
+            hwio = kernel.reshape(3, 3, c, self.features)
+            layout = ("NHWC", "HWIO", "NHWC")
+            y = jax.lax.conv_general_dilated(h, hwio, (1, 1), "SAME", dimension_numbers=layout)
+        elif self.implementation == "im2col":
+            y = patches(jnp.pad(h, ((0, 0), (1, 1), (1, 1), (0, 0))), 3, 1) @ kernel
+        else:
+            raise ValueError(f"implementation must be one of {IMPLEMENTATIONS}, got {self.implementation!r}")
+        return y + bias
+
+
 class ClusterQNetwork(nn.Module):
     """Per-cluster Q-values from observations of kind ``observation`` ([B, S, S] map codes,
     [B, S, S, 2] distance bytes, [B, A, F] features).
@@ -111,6 +139,7 @@ class ClusterQNetwork(nn.Module):
     layer_norm: bool = True
     observation: str = "features"  # the kind it reads
     path_bound: int = 96  # the ``"distance"`` kind's scale (``EnvConfig.path_bound``)
+    implementation: str = "xla"  # the grid layers' (``GridConv``)
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -126,8 +155,7 @@ class ClusterQNetwork(nn.Module):
             x = obs.reshape(b, per_side, per_side, obs.shape[-1])
         h = nn.relu(nn.Dense(self.width, name="embed")(x.astype(jnp.float32)))
         for i in range(self.layers):
-            pad = jnp.pad(h, ((0, 0), (1, 1), (1, 1), (0, 0)))
-            y = nn.Dense(self.width, name=f"grid_{i}")(patches(pad, 3, 1))
+            y = GridConv(self.width, self.implementation, name=f"grid_{i}")(h)
             if self.layer_norm:
                 y = nn.LayerNorm(name=f"norm_{i}")(y)
             h = h + nn.relu(y)

@@ -73,17 +73,6 @@ def distance_bytes(plan: LocalPlan, window: int) -> jax.Array:
     return jnp.where(d >= 0, d, UNREACHABLE_BYTE).astype(jnp.uint8)
 
 
-def _square_counts(mask: jax.Array, centres: jax.Array, radius: int) -> jax.Array:
-    """int32[G]: how many cells of ``mask`` (bool[H, W]) lie in the (2 radius + 1)^2 square
-    around each of ``centres`` int32[G, 2] (off the array counts as 0): two indicator matmuls,
-    exact in float32 for counts below 2**24."""
-    h, w = mask.shape
-    rows = jnp.abs(jnp.arange(h)[None, :] - centres[:, :1]) <= radius  # [G, H]
-    cols = jnp.abs(jnp.arange(w)[None, :] - centres[:, 1:]) <= radius  # [G, W]
-    per_col = rows.astype(jnp.float32) @ mask.astype(jnp.float32)  # [G, W]
-    return jnp.sum(per_col * cols, axis=-1).astype(jnp.int32)
-
-
 def cluster_features(
     grid: jax.Array,
     pos: jax.Array,
@@ -97,35 +86,42 @@ def cluster_features(
 
     ``grid`` int8[L, L] is the agent's map, ``pos`` int32[2] its cell, ``plan`` its local plan;
     ``radius`` (the LiDAR range) sets the square around a goal whose unknown cells are counted.
+    One crop serves the window and every goal's square (a goal lies in the window, so its square
+    lies in the window widened by ``radius``); ``maps.sliced_crop``, ``maps.box_sums`` and
+    ``maps.known_cells`` keep it to a few passes over small arrays (docs/benchmarks.md).
     """
     a = per_side * per_side
     cells = (window // per_side) ** 2
-    win = maps.local_window(grid, pos, window)
+    around = maps.sliced_crop(grid, pos, window + 2 * radius, maps.WALL)
+    win = around[radius : radius + window, radius : radius + window]
     dist = window_distances(plan, window)
     front = maps.frontier(win) & (dist >= 0)
-    counts = lambda m: maps.cluster_sum(m, per_side).astype(jnp.float32)  # noqa: E731
+    unknown = maps.cluster_sum(win == maps.UNKNOWN, per_side)
+    free = maps.cluster_sum(win == maps.FREE, per_side)
+    wall = cells - unknown - free  # outside the grid reads WALL
     bound = jnp.float32(path_bound)
     gd = plan.goal_dist.astype(jnp.float32)
     nearest = jnp.min(jnp.where(plan.frontier, gd, jnp.inf))
     excess = jnp.where(plan.frontier, (gd - nearest) / bound, 1.0)
-    # Unknown cells near each goal, counted on a crop that holds every goal's square.
-    half = window // 2 + radius
-    around = maps.crop(grid, pos, 2 * half + 1, maps.WALL) == maps.UNKNOWN
-    local = plan.goal - pos + half  # goal cells in the crop's coordinates
-    near_goal = _square_counts(around, local, radius).astype(jnp.float32) / (2 * radius + 1) ** 2
+    # Unknown cells in the square around every window cell, read at each goal (a window cell:
+    # an infeasible cluster's goal too, whose feature is 0 below).
+    near = maps.box_sums(around == maps.UNKNOWN, radius)  # int32[window, window]
+    local = plan.goal - pos + window // 2
+    near_goal = near[local[:, 0], local[:, 1]].astype(jnp.float32) / (2 * radius + 1) ** 2
     idx = jnp.arange(a)
     centre = (per_side - 1) / 2
     rel = lambda v: (v - centre) / max(centre, 1.0)  # noqa: E731
-    known = jnp.mean((grid != maps.UNKNOWN).astype(jnp.float32))
+    known = maps.known_cells(grid).astype(jnp.float32) / grid.size
+    share = lambda n: n.astype(jnp.float32) / cells  # noqa: E731
     columns = [
         plan.feasible.astype(jnp.float32),
         plan.frontier.astype(jnp.float32),
         jnp.where(plan.feasible, gd / bound, 0.0),
         excess,
-        counts(win == maps.UNKNOWN) / cells,
-        counts(win == maps.FREE) / cells,
-        counts(win == maps.WALL) / cells,
-        counts(front) / cells,
+        share(unknown),
+        share(free),
+        share(wall),
+        share(maps.cluster_sum(front, per_side)),
         jnp.where(plan.feasible, near_goal, 0.0),
         rel((idx // per_side).astype(jnp.float32)),
         rel((idx % per_side).astype(jnp.float32)),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from pathlib import Path
 
 import chex
 import flax.linen as nn
@@ -164,6 +165,30 @@ def test_network_shapes_and_implementations_agree():
     np.testing.assert_allclose(qa, qb, rtol=1e-4, atol=1e-5)
     # 45 -> 43 (3x3, stride 1) -> 21 (3x3, stride 2): the dense head sees 21 * 21 * 12 features.
     assert params["params"]["Dense_0"]["kernel"].shape == (21 * 21 * 12, 25)
+
+
+def test_cluster_network_grid_layers_as_convolution_equal_the_patches():
+    """``GridConv``'s two implementations share one parameter tree and initialisation (a Dense
+    over 3x3 patches: the shipped model's) and agree to float rounding, the shipped model's
+    greedy actions included."""
+    from mars_jax import checkpoint
+
+    obs = jax.random.uniform(jax.random.key(3), (64, 25, 12), minval=-1.0, maxval=1.0)
+    conv, cols = (networks.ClusterQNetwork(width=16, implementation=i) for i in ("xla", "im2col"))
+    params = conv.init(jax.random.key(0), obs[:1])
+    chex.assert_trees_all_equal(params, cols.init(jax.random.key(0), obs[:1]))
+    assert params["params"]["grid_0"]["kernel"].shape == (9 * 16, 16)
+    np.testing.assert_allclose(conv.apply(params, obs), cols.apply(params, obs), rtol=1e-5, atol=1e-5)
+    model = Path(__file__).resolve().parent.parent / "checkpoints" / "default"
+    cfg, shipped, _ = checkpoint.load_model(model)
+    net = cfg.network()
+    assert net.implementation == "xla"
+    q = net.apply(shipped, obs)
+    q_cols = dataclasses.replace(net, implementation="im2col").apply(shipped, obs)
+    np.testing.assert_allclose(q, q_cols, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(np.argmax(q, -1), np.argmax(q_cols, -1))
+    with pytest.raises(ValueError, match="implementation must be one of"):
+        networks.ClusterQNetwork(implementation="fft").init(jax.random.key(0), obs[:1])
 
 
 @pytest.mark.parametrize("network", [networks.QNetwork, networks.ClusterQNetwork])

@@ -452,17 +452,18 @@ def test_step_info_is_a_typed_record_read_like_a_dict(train_env, swarm_env):
             info["no_such_field"]
 
 
-@pytest.mark.parametrize("k", [1, 3])
-def test_a_round_played_from_its_plans_equals_one_planned_in_turn(k):
+@pytest.mark.parametrize("k,comm_range", [(1, 10.0), (3, 10.0), (3, 3.0)], ids=["k1", "k3", "k3-near"])
+def test_a_round_played_from_its_plans_equals_one_planned_in_turn(k, comm_range):
     """``SwarmEnv.with_plans``: the plans are each agent's ``local_plan`` (the ``vmap`` over
     agents it replaces, leaf for leaf), and a round played from them, with a policy that reads
-    them (random feasible clusters), ends in the same state bit for bit as one without (with
-    one agent ``turn`` plays the carried plan; with more it plans again), over 12 rounds of 6
-    envs; the state comes back without plans."""
+    them (random feasible clusters), ends in the same state bit for bit as one planned in each
+    turn, over 12 rounds of 6 envs; the state comes back without plans. With three agents a
+    round-start plan is played unless a rendez-vous came first (range 10 on 31x31: often; range
+    3: seldom, so most turns play their round-start plans)."""
     from mars_jax import planners, policies
 
     env = SwarmEnv(size=31, num_agents=k, observation="features")
-    params = env.default_params
+    params = env.default_params.replace(comm_range=comm_range)
     states = jax.vmap(lambda key: env.new_maze(key, params))(jax.random.split(jax.random.key(k), 6))
     policy = policies.random_feasible(env)
 

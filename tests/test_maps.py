@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from grids import cells, mask
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -111,3 +112,47 @@ def test_window_vmaps_over_agents():
     many = jax.vmap(maps.local_window, in_axes=(None, 0))(grid, pos)
     for p, w in zip(pos, many):
         np.testing.assert_array_equal(np.asarray(w), np.asarray(maps.local_window(grid, p)))
+
+
+@pytest.mark.parametrize("h,w,size,fill", [(23, 37, 65, W), (40, 40, 45, U), (7, 12, 9, W), (9, 9, 1, F)])
+def test_sliced_crop_equals_the_gathered_crop(h, w, size, fill):
+    """``sliced_crop`` (one slice of a padded grid) is ``crop`` (a gather per cell), single and
+    batched, at every corner and edge and inside, for crops smaller and larger than the grid."""
+    rng = np.random.default_rng(h * w + size)
+    n = 12
+    grid = rng.integers(0, 3, (n, h, w)).astype(np.int8)
+    centres = np.stack([rng.integers(0, h, n), rng.integers(0, w, n)], -1).astype(np.int32)
+    centres[:4] = [(0, 0), (0, w - 1), (h - 1, 0), (h - 1, w - 1)]
+    centres[4:6] = [(h // 2, 0), (0, w // 2)]
+    got = jax.jit(jax.vmap(lambda g, c: maps.sliced_crop(g, c, size, fill)))(grid, centres)
+    want = jax.vmap(lambda g, c: maps.crop(g, c, size, fill))(grid, centres)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    one = maps.sliced_crop(jnp.asarray(grid[1]), jnp.asarray(centres[1]), size, fill)
+    np.testing.assert_array_equal(np.asarray(one), np.asarray(want[1]))
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2, 5, 7, 10])
+def test_box_sums_equal_the_plain_square_counts(radius):
+    rng = np.random.default_rng(radius)
+    mask = rng.random((2 * radius + 13, 2 * radius + 9)) < 0.4
+    got = np.asarray(maps.box_sums(jnp.asarray(mask), radius))
+    r = radius
+    want = np.array(
+        [[mask[i - r : i + r + 1, j - r : j + r + 1].sum() for j in range(r, mask.shape[1] - r)]
+         for i in range(r, mask.shape[0] - r)]
+    )  # fmt: skip
+    assert got.dtype == np.int32 and got.shape == (13, 9)
+    np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("width", [40, 41, 100, 15])
+def test_known_cells_counts_the_cells_not_unknown(width):
+    """Four codes to a word where the width allows (40, 100), one by one otherwise (41, 15)."""
+    rng = np.random.default_rng(width)
+    grids = rng.integers(0, 3, (5, 23, width)).astype(np.int8)
+    grids[1] = U
+    grids[2] = W
+    grids[3] = rng.choice([U, F], (23, width))
+    got = np.asarray(jax.vmap(maps.known_cells)(jnp.asarray(grids)))
+    np.testing.assert_array_equal(got, (grids != U).sum(axis=(1, 2)))
+    assert got[1] == 0 and got[2] == 23 * width

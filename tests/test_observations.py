@@ -132,6 +132,22 @@ def test_cluster_features_equal_the_cell_by_cell_reference(visited_states):
     assert ((feats[..., 3][mask] >= 0) & (feats[..., 3][mask] <= 1)).all()
 
 
+def test_cluster_features_at_a_width_read_four_codes_to_a_word():
+    """At 48x48 (a multiple of 4: ``maps.known_cells`` reads words) the features equal the
+    reference too, from the first scan of fresh mazes to a few moves in, near the edges."""
+    env = SwarmEnv(size=48, observation="features")
+    params = env.default_params
+    step = jax.jit(lambda s: env.play_round(env.with_plans(s), jnp.full(1, -1), params)[0])
+    observe = jax.jit(lambda s: env.observe(env.with_plans(s)))
+    for seed in range(3):
+        state = env.new_maze(jax.random.key(seed), params)
+        for _ in range(4):
+            grid, pos = np.asarray(state.agents.map[0]), tuple(np.asarray(state.agents.pos[0]).tolist())
+            expected = reference.cluster_features(grid, pos, reference.ReferencePlan(grid, pos))
+            np.testing.assert_allclose(np.asarray(observe(state))[0], expected, rtol=1e-6, atol=1e-6)
+            state = step(state)
+
+
 @pytest.mark.parametrize("kind", observations.KINDS)
 def test_replay_forms_round_trip(kind, visited_states):
     env, feats, dist, states = visited_states

@@ -22,7 +22,9 @@ def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
     comm_range = readings.pop("comm_range", 10.0)
     env = SwarmEnv(size=size, num_agents=k, **readings)
     params = env.default_params.replace(loop_fraction=loops, comm_range=comm_range)
-    step = jax.jit(env.play_round)
+    # Rounds played from their start's plans (``with_plans``, as ``rollout`` plays them): a plan
+    # is played at its agent's turn unless a rendez-vous may have changed the agent's map.
+    step = jax.jit(lambda s, a, p: env.play_round(env.with_plans(s), a, p))
     rng = np.random.default_rng(size + k)
     global_calls = 0
     for episode in range(2):
