@@ -23,7 +23,9 @@ median of the per-pair ratios. Both must end in the same states (checked, bit fo
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import shutil
 import statistics
 import subprocess
 import sys
@@ -48,6 +50,7 @@ def load_library(rev: str | None) -> dict:
     if rev is None:
         return {name: importlib.import_module(f"mars_jax.{name}") for name in MODULES}
     tmp = tempfile.mkdtemp(prefix="decision_")
+    atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # the modules stay loaded till then
     export = ["git", "-C", str(ROOT), "archive", rev, "mars_jax"]
     archive = subprocess.run(export, capture_output=True, check=True)
     subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
@@ -84,8 +87,10 @@ def round_functions(lib: dict, model: str, size: int, k: int, num_envs: int, war
         return policy(env.observe(planned), planned)
 
     def play(pol):
+        share = k == 1 or getattr(pol, "uses_plans", True)  # as ``rollout`` plays it
+
         def one_round(s):
-            planned = with_plans(s)
+            planned = with_plans(s) if share else s
             return env.play_round(planned, pol(env.observe(planned), planned), params)[0]
 
         return one_round

@@ -10,7 +10,9 @@ train-mode checks of a trained network.
   ``random_feasible(env)`` (a uniform choice among each agent's feasible clusters).
 
 ``masked_argmax`` is the one argmax among allowed actions that acting, the Double DQN target
-and these policies share.
+and these policies share. A policy that reads neither its observations nor the state's plans
+says so with ``policy.uses_plans = False`` (greedy, own cluster): ``rollout`` then lets each
+of k > 1 agents plan in its own turn.
 """
 
 from __future__ import annotations
@@ -55,6 +57,9 @@ def greedy_policy(obs: jax.Array, state: EnvState) -> jax.Array:
     return jnp.full(state.agents.pos.shape[0], GREEDY, jnp.int32)
 
 
+greedy_policy.uses_plans = False  # reads no observation or mask (``rollout`` plans in each turn)
+
+
 def q_argmax(network: nn.Module, params: Any, env: SwarmEnv | None = None, masked: bool = False) -> Policy:
     """Each agent takes the cluster of highest Q-value; with ``masked``, among the clusters
     whose goal is a frontier cell (``env.frontier_mask``; ``GREEDY`` where there is none: a
@@ -82,6 +87,7 @@ def own_cluster(env: SwarmEnv) -> Policy:
     def policy(obs: jax.Array, state: EnvState) -> jax.Array:
         return jnp.full(state.agents.pos.shape[0], own, jnp.int32)
 
+    policy.uses_plans = False
     return policy
 
 

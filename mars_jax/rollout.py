@@ -45,8 +45,13 @@ def rollout(
     the greedy local planner (greedy-1 or greedy-k, by ``env.cfg.num_agents``).
     """
 
+    # One plan per agent: the observation, the masks and the turn. A policy that reads neither
+    # (``uses_plans`` False: greedy-k) lets each of k > 1 agents plan in its turn instead (the
+    # round-start plans would be planned again wherever a rendez-vous came first).
+    share = env.cfg.num_agents == 1 or getattr(policy, "uses_plans", True)
+
     def one_round(state):
-        planned = env.with_plans(state)  # one plan per agent: the observation, masks and turn
+        planned = env.with_plans(state) if share else state
         actions = policy(env.observe(planned), planned)
         state, _, terminated, truncated = env.play_round(planned, actions, params)
         return state, terminated, truncated

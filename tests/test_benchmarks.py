@@ -174,3 +174,39 @@ def test_readings_table_ratios_and_orderings_by_hand(tmp_path):
     assert table.count("\n") == 18
     assert "| swarm | total | 10 | swarm | 0.90 | 0.80 | 0.89 | 1.00 0.80 | no | no |" in table
     assert "| own | makespan | inf | own | 3.00 | 2.00 | 0.67 | 1.00 2.00 | **yes** | **yes** |" in table
+
+
+def test_decision_benchmark_times_the_round_and_its_parts(tmp_path, capsys):
+    from benchmarks import decision
+
+    out = tmp_path / "decision.json"
+    argv = ["--size", "15", "--num-envs", "2", "--agents", "2", "--repeats", "1", "--warm-rounds", "1"]
+    assert decision.main([*argv, "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert (row["size"], row["agents"], row["envs"]) == (15, 2, 2)
+    assert all(row[f"this:{part}_ms"] > 0 for part in decision.PARTS) and row["this:rl_per_greedy"] > 0
+    for bad, message in [
+        (["--num-envs", "x"], "--num-envs takes positive integers"),
+        (["--model", str(tmp_path / "none")], "is not a model directory"),
+        (["--baseline", "no-such-revision"], "is not a git revision"),
+    ]:
+        try:
+            decision.main([*bad, "--out", str(tmp_path / "bad.json")])
+        except SystemExit as e:
+            assert message in str(e.code)
+        else:
+            raise AssertionError(bad)
+    assert not (tmp_path / "bad.json").exists()
+
+
+def test_decision_benchmark_imports_another_revision_beside_this_one():
+    """``load_library``: a revision's modules are its own objects, and this tree's stay in
+    ``sys.modules``."""
+    import sys
+
+    from benchmarks import decision
+    from mars_jax import env
+
+    theirs = decision.load_library("HEAD")
+    assert theirs["env"] is not env and theirs["env"].SwarmEnv is not env.SwarmEnv
+    assert sys.modules["mars_jax.env"] is env and theirs["env"].__name__ == "mars_jax.env"
