@@ -62,6 +62,13 @@ def build_parser() -> Parser:
         readings.add_argument(flag, default=SPEC_READINGS[name], help=help_text, **kind)
     p.add_argument("--max-rounds", type=int, default=None, help="round limit per maze (default 40 * size)")
     p.add_argument("--seed", type=int, default=0, help="mazes and starts (per size: fold_in(seed, size))")
+    p.add_argument(
+        "--time-repeats",
+        type=int,
+        default=1,
+        metavar="N",
+        help="time each system's rollout N times and report the median compute (the same rounds each time)",
+    )
     p.add_argument("--out", default="results/eval", help="output directory (must be new or empty)")
     p.add_argument("--overwrite", action="store_true", help="replace what --out holds")
     p.add_argument(
@@ -91,6 +98,8 @@ def check_args(args: argparse.Namespace) -> dict:
         raise UsageError(f"--coverage must be in (0, 1], got {args.coverage}")
     if not args.comm_range >= 0.0:  # also rejects nan
         raise UsageError(f"--comm-range must be at least 0 (or inf), got {args.comm_range}")
+    if args.time_repeats < 1:
+        raise UsageError(f"--time-repeats must be at least 1, got {args.time_repeats}")
     if args.max_rounds is not None and args.max_rounds < 1:
         raise UsageError(f"--max-rounds must be at least 1, got {args.max_rounds}")
     if not 0 <= args.render <= args.episodes:
@@ -322,7 +331,9 @@ def run_system(run: EvalRun, size: int, system) -> None:
     )
     key = jax.random.fold_in(jax.random.key(args.seed), size)
     env, policy = system.build(run.cfg, run.net_params, size, readings_of(args))
-    metrics, seconds = evaluation.timed_rollout(env, policy, key, args.episodes, params, run.mesh)
+    metrics, seconds = evaluation.timed_rollout(
+        env, policy, key, args.episodes, params, run.mesh, args.time_repeats
+    )
     summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
     summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}
     results = run.payload["results"].setdefault(str(size), {})

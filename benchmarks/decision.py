@@ -11,7 +11,10 @@ the median over ``--repeats`` calls:
 - ``rl``: one round of the trained model (checkpoints/default unless ``--model``);
 - its parts as cumulative prefixes, so that every revision can be timed alike: ``plans`` (every
   agent's local plan), ``+observe`` (the observations from them), ``+network`` (the policy's
-  actions: forward pass and masked argmax); the walk is ``rl`` less ``+network``.
+  actions: forward pass and masked argmax); the walk is ``rl`` less ``+network``;
+- ``forward``: the network's forward pass alone, on the same observations (computed ahead).
+  ``floor`` = (greedy + forward) / greedy: what rl / greedy would be if everything but the
+  forward pass cost what greedy's round does, a bound no cheaper observation can get below.
 
 With ``--baseline REV`` the same functions of git revision REV's ``mars_jax`` (exported by
 ``git archive`` and imported beside this tree's in the same process) are timed in alternation
@@ -41,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.common import ROOT, check_revision, machine, markdown_table, write_json  # noqa: E402
 
 MODULES = ("checkpoint", "env", "evaluation", "policies", "rollout")
-PARTS = ("plans", "+observe", "+network", "rl", "greedy")
+PARTS = ("plans", "+observe", "+network", "rl", "greedy", "forward")
 
 
 def load_library(rev: str | None) -> dict:
@@ -67,12 +70,14 @@ def load_library(rev: str | None) -> dict:
 
 
 def round_functions(lib: dict, model: str, size: int, k: int, num_envs: int, warm_rounds: int, seed: int):
-    """(states, {part: jitted fn of the states}) of one library at (size, k, num_envs)."""
+    """({part: its input}, {part: jitted fn of it}) of one library at (size, k, num_envs): the
+    input is the batch of mid-maze states, for ``forward`` their observations."""
     config, net_params, _ = lib["checkpoint"].load_model(model)
     ev = lib["evaluation"]
     env = ev.swarm_env(config, size, k)
     params = ev.eval_params(config)
     policy = lib["policies"].trained(config, net_params, env)
+    network = config.network()
     greedy = lib["policies"].greedy_policy
     with_plans = getattr(env, "with_plans", lambda s: s)
 
@@ -95,13 +100,19 @@ def round_functions(lib: dict, model: str, size: int, k: int, num_envs: int, war
 
         return one_round
 
+    def forward(obs):
+        return network.apply(net_params, obs)
+
     fns = {"plans": plans, "+observe": observe, "+network": act, "rl": play(policy), "greedy": play(greedy)}
+    fns["forward"] = forward
     fns = {name: jax.jit(jax.vmap(fn)) for name, fn in fns.items()}
     states = lib["rollout"].new_mazes(env, jax.random.key(seed), num_envs, params)
     warm = fns["greedy"]
     for _ in range(warm_rounds):
         states = warm(states)
-    return jax.block_until_ready(states), fns
+    inputs = {part: states for part in PARTS}
+    inputs["forward"] = fns["+observe"](states)
+    return jax.block_until_ready(inputs), fns
 
 
 def same_leaves(a, b) -> bool:
@@ -118,21 +129,21 @@ def time_case(libs: dict, args, size: int, k: int, n: int) -> dict:
     """Median seconds per part of each library, timed in alternation."""
     case = (size, k, n, args.warm_rounds, args.seed)
     built = {name: round_functions(lib, args.model, *case) for name, lib in libs.items()}
-    for _name, (states, fns) in built.items():  # compile and warm up
-        for fn in fns.values():
-            jax.block_until_ready(fn(states))
+    for _name, (inputs, fns) in built.items():  # compile and warm up
+        for part, fn in fns.items():
+            jax.block_until_ready(fn(inputs[part]))
     if len(built) == 2:  # the same rounds: same states after an rl round and after a greedy one
-        (sa, fa), (sb, fb) = built.values()
+        (ia, fa), (ib, fb) = built.values()
         for part in ("rl", "greedy"):
-            if not same_leaves(fa[part](sa), fb[part](sb)):
+            if not same_leaves(fa[part](ia[part]), fb[part](ib[part])):
                 case = f"size {size}, k={k}, {n} envs"
                 raise SystemExit(f"decision.py: error: {part} rounds differ between the revisions ({case})")
     times = {name: {part: [] for part in PARTS} for name in built}
     for _ in range(args.repeats):
         for part in PARTS:
-            for name, (states, fns) in built.items():
+            for name, (inputs, fns) in built.items():
                 start = time.perf_counter()
-                jax.block_until_ready(fns[part](states))
+                jax.block_until_ready(fns[part](inputs[part]))
                 times[name][part].append(time.perf_counter() - start)
     row = {"size": size, "agents": k, "envs": n}
     for name, per in times.items():
@@ -140,6 +151,8 @@ def time_case(libs: dict, args, size: int, k: int, n: int) -> dict:
             row[f"{name}:{part}_ms"] = 1e3 * statistics.median(ts)
         pairs = zip(per["rl"], per["greedy"], strict=True)
         row[f"{name}:rl_per_greedy"] = statistics.median(r / g for r, g in pairs)
+        pairs = zip(per["forward"], per["greedy"], strict=True)
+        row[f"{name}:floor_per_greedy"] = statistics.median((g + f) / g for f, g in pairs)
     if len(times) == 2:
         (a, pa), (b, pb) = times.items()
         for part in ("rl", "greedy", "+network"):
@@ -192,12 +205,13 @@ def main(argv: list[str] | None = None) -> int:
                 b = args.baseline
                 extra = f"; {b}: rl {row[f'{b}:rl_ms']:.2f} greedy {row[f'{b}:greedy_ms']:.2f}"
                 extra += f"; rl this/{b} {row[f'this/{b}:rl']:.3f}"
-            print(f"k={k} envs={n}: ms {parts}; rl/greedy {row['this:rl_per_greedy']:.2f}{extra}", flush=True)
+            ratios = f"rl/greedy {row['this:rl_per_greedy']:.2f} (floor {row['this:floor_per_greedy']:.2f})"
+            print(f"k={k} envs={n}: ms {parts}; {ratios}{extra}", flush=True)
     cols = [("agents", "k"), ("envs", "envs")]
     for name in libs:
         tag = "" if name == "this" else f" ({name})"
         cols += [(f"{name}:{part}_ms", f"{part} ms{tag}") for part in PARTS]
-        cols += [(f"{name}:rl_per_greedy", f"rl / greedy{tag}")]
+        cols += [(f"{name}:rl_per_greedy", f"rl / greedy{tag}"), (f"{name}:floor_per_greedy", f"floor{tag}")]
     print(markdown_table(rows, cols))
     path = write_json(args.out, {"machine": info, "args": vars(args), "rows": rows})
     print(f"wrote {path}")

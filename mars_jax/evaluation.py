@@ -133,17 +133,22 @@ def timed_rollout(
     episodes: int,
     params: EnvParams,
     mesh: Mesh | None = None,
+    repeats: int = 1,
 ) -> tuple[dict[str, np.ndarray], float]:
     """Per-episode metrics of ``episodes`` mazes drawn from ``key`` and the wall-clock seconds
     of the batched rollout (compilation excluded: compiled ahead, then timed to
-    ``block_until_ready``). With a ``mesh`` the episodes are split over its devices."""
+    ``block_until_ready``), the median of ``repeats`` runs (the rollout is deterministic: every
+    run plays the same rounds). With a ``mesh`` the episodes are split over its devices."""
     states = rollout.new_mazes(env, key, episodes, params)
     if mesh is not None:
         states = sharding.shard_batch(states, mesh)
     compiled = jax.jit(lambda s: rollout.rollout(env, s, params, policy)).lower(states).compile()
-    start = time.perf_counter()
-    out = jax.block_until_ready(compiled(states))
-    return {k: np.asarray(v) for k, v in out.items()}, time.perf_counter() - start
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(compiled(states))
+        seconds.append(time.perf_counter() - start)
+    return {k: np.asarray(v) for k, v in out.items()}, float(np.median(seconds))
 
 
 def run_systems(

@@ -185,6 +185,7 @@ def test_decision_benchmark_times_the_round_and_its_parts(tmp_path, capsys):
     (row,) = json.loads(out.read_text())["rows"]
     assert (row["size"], row["agents"], row["envs"]) == (15, 2, 2)
     assert all(row[f"this:{part}_ms"] > 0 for part in decision.PARTS) and row["this:rl_per_greedy"] > 0
+    assert row["this:floor_per_greedy"] > 1  # greedy's round plus a forward pass
     for bad, message in [
         (["--num-envs", "x"], "--num-envs takes positive integers"),
         (["--model", str(tmp_path / "none")], "is not a model directory"),

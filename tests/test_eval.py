@@ -32,7 +32,7 @@ def small_run(tmp_path_factory):
     every reading coincides; MARS-2 shows that they reach the env)."""
     out = tmp_path_factory.mktemp("eval") / "out"
     argv = ["--sizes", "15", "--episodes", "3", "--agents", "1", "--k-sweep", "1,2", "--render", "1"]
-    argv += ["--new-squares", "own", "--comm-range", "2.5"]
+    argv += ["--new-squares", "own", "--comm-range", "2.5", "--time-repeats", "2"]
     rc = eval_cli.main([*argv, "--checkpoint", str(MODEL), "--out", str(out), "--no-progress"])
     return rc, out
 
@@ -42,6 +42,7 @@ def test_run_writes_results_figures_and_renders(small_run):
     assert rc == 0
     payload = json.loads((out / "results.json").read_text())
     assert payload["complete"] and list(payload["results"]) == ["15"]
+    assert payload["args"]["time_repeats"] == 2
     systems = payload["results"]["15"]
     assert list(systems) == ["greedy-1", "rl-1", "greedy-k", "MARS-k", *evaluation.BASELINES]
     for res in systems.values():
@@ -168,7 +169,7 @@ def test_summary_and_claims_by_hand():
 def test_interrupt_keeps_the_finished_systems(tmp_path, monkeypatch, capsys):
     calls = []
 
-    def fake(env, policy, key, episodes, params, mesh=None):
+    def fake(env, policy, key, episodes, params, mesh=None, repeats=1):
         calls.append(env.cfg.num_agents)
         if len(calls) == 3:
             raise KeyboardInterrupt
@@ -198,6 +199,7 @@ CASES = {
     "repeated size": (["--sizes", "50,50"], "repeated"),
     "no agents": (["--agents", "0"], "--agents must be at least 1"),
     "one episode": (["--episodes", "1"], "--episodes must be at least 2"),
+    "no timing": (["--time-repeats", "0"], "--time-repeats must be at least 1"),
     "bad sweep": (["--k-sweep", "0,2"], "--k-sweep values must be at least 1"),
     "bad coverage": (["--coverage", "1.5"], "--coverage must be in (0, 1]"),
     "negative range": (["--comm-range", "-1"], "--comm-range must be at least 0"),
