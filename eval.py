@@ -79,6 +79,15 @@ def build_parser() -> Parser:
         action="store_true",
         help="skip the single-agent policy baselines (own-cluster-1, random-1, untrained-1)",
     )
+    p.add_argument(
+        "--oracle",
+        nargs="?",
+        const="full",
+        metavar="H",
+        help="add oracle-1, the privileged teacher (sees the maze): at each decision every cluster "
+        "followed by greedy-1 for H rounds ('full': to the end; costs about 25 x H greedy rounds a "
+        "decision), the best kept",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per system)")
     p.add_argument("--devices", type=int, help="devices to spread the episodes over (default: all JAX sees)")
     return p
@@ -119,7 +128,30 @@ def check_args(args: argparse.Namespace) -> dict:
         raise UsageError(
             f"--episodes ({args.episodes}) must be divisible by the number of devices ({devices})"
         )
-    return {"sizes": sizes, "sweep": sweep, "out": out, "devices": devices}
+    return {
+        "sizes": sizes,
+        "sweep": sweep,
+        "out": out,
+        "devices": devices,
+        "oracle": oracle_horizon(args.oracle),
+    }
+
+
+def oracle_horizon(text: str | None) -> int | None:
+    """``--oracle``'s look-ahead in rounds (``teacher.FULL`` for 'full'), None without the flag."""
+    if text is None:
+        return None
+    if text == "full":
+        from mars_jax import teacher
+
+        return teacher.FULL
+    try:
+        horizon = int(text)
+    except ValueError:
+        horizon = -1
+    if horizon < 0:
+        raise UsageError(f"--oracle takes a number of rounds (0 or more) or 'full', got {text!r}")
+    return horizon
 
 
 def load_checkpoint(path: str):
@@ -131,13 +163,16 @@ def load_checkpoint(path: str):
         raise UsageError(f"--checkpoint: {e}") from None
 
 
-def plan(sizes: list[int], k: int, sweep: list[int], baselines: bool = True) -> list[tuple[int, object]]:
+def plan(
+    sizes: list[int], k: int, sweep: list[int], baselines: bool = True, oracle: int | None = None
+) -> list[tuple[int, object]]:
     """(size, ``evaluation.System``) in the order they run: at each size the four systems, the
-    single-agent policy baselines (unless ``baselines`` is False), then the extra k of the sweep
+    single-agent policy baselines (unless ``baselines`` is False), ``oracle-1`` (with a
+    look-ahead of ``oracle`` rounds; not when None), then the extra k of the sweep
     (``evaluation.systems``)."""
     from mars_jax.evaluation import systems
 
-    return [(size, system) for size in sizes for system in systems(k, baselines, tuple(sweep))]
+    return [(size, system) for size in sizes for system in systems(k, baselines, tuple(sweep), oracle)]
 
 
 @dataclasses.dataclass
@@ -269,7 +304,7 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         from mars_jax import sharding
 
         run.mesh = sharding.make_mesh(checked["devices"])
-    tasks = plan(checked["sizes"], args.agents, checked["sweep"], not args.no_baselines)
+    tasks = plan(checked["sizes"], args.agents, checked["sweep"], not args.no_baselines, checked["oracle"])
     bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress)
     start = time.perf_counter()
     payload = run.payload
@@ -330,7 +365,7 @@ def run_system(run: EvalRun, size: int, system) -> None:
         run.cfg, coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
     )
     key = jax.random.fold_in(jax.random.key(args.seed), size)
-    env, policy = system.build(run.cfg, run.net_params, size, readings_of(args))
+    env, policy = system.build(run.cfg, run.net_params, size, readings_of(args), params)
     metrics, seconds = evaluation.timed_rollout(
         env, policy, key, args.episodes, params, run.mesh, args.time_repeats
     )

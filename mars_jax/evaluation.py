@@ -12,7 +12,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from mars_jax import cli, maze, policies, rollout, sharding
+from mars_jax import cli, maze, policies, rollout, sharding, teacher
 from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvParams
 
@@ -52,14 +52,17 @@ def untrained_params(config: Any) -> Any:
     return config.init_params(jax.random.key(UNTRAINED_SEED))
 
 
-PolicyMaker = Callable[[SwarmEnv, Any, Any], policies.Policy]  # (env, model config, its params)
+PolicyMaker = Callable[
+    [SwarmEnv, Any, Any, EnvParams], policies.Policy
+]  # (env, model config, its params, run)
 
 
 @dataclasses.dataclass(frozen=True)
 class System:
     """One system of the comparison. ``name`` is its key in the results (``"greedy-k"``),
     ``label`` what a reader sees (``"greedy-5"``); ``make_env(config, size, readings)`` and
-    ``make_policy(env, config, net_params)`` build it for a model; ``table``: a row of the
+    ``make_policy(env, config, net_params, params)`` build it for a model and a run's
+    ``EnvParams`` (the teacher's look-ahead plays them); ``table``: a row of the
     results; ``mars``: a point of MARS's agent sweep (Fig. 4c: rl-1 is MARS with one agent)."""
 
     name: str
@@ -70,41 +73,57 @@ class System:
     table: bool = True
     mars: bool = False
 
-    def build(self, config: Any, net_params: Any, size: int, readings: dict | None = None):
-        """(env, policy) of this system at ``size`` for the model (``config``, ``net_params``)."""
+    def build(
+        self,
+        config: Any,
+        net_params: Any,
+        size: int,
+        readings: dict | None = None,
+        params: EnvParams | None = None,
+    ):
+        """(env, policy) of this system at ``size`` for the model (``config``, ``net_params``)
+        in a run of ``params`` (``eval_params(config)`` if None)."""
         env = self.make_env(config, size, readings)
-        return env, self.make_policy(env, config, net_params)
+        return env, self.make_policy(env, config, net_params, params or eval_params(config))
 
 
 def _agents(k: int) -> Callable[[Any, int, dict | None], SwarmEnv]:
     return lambda config, size, readings: swarm_env(config, size, k, readings)
 
 
-def _greedy(env, config, net_params) -> policies.Policy:
+def _greedy(env, config, net_params, params) -> policies.Policy:
     return policies.greedy_policy
 
 
-def _trained(env, config, net_params) -> policies.Policy:
+def _trained(env, config, net_params, params) -> policies.Policy:
     return policies.trained(config, net_params, env)
 
 
-def _untrained(env, config, net_params) -> policies.Policy:
+def _untrained(env, config, net_params, params) -> policies.Policy:
     return policies.trained(config, untrained_params(config), env)
+
+
+def _oracle(horizon: int) -> PolicyMaker:
+    return lambda env, config, net_params, params: teacher.oracle(env, params, horizon)
 
 
 # The single-agent policy baselines: (name, policy maker). They play SPEC's readings (with one
 # agent every reading coincides).
 _BASELINE_POLICIES = {
-    "own-cluster-1": lambda env, config, net_params: policies.own_cluster(env),
-    "random-1": lambda env, config, net_params: policies.random_feasible(env),
+    "own-cluster-1": lambda env, config, net_params, params: policies.own_cluster(env),
+    "random-1": lambda env, config, net_params, params: policies.random_feasible(env),
     "untrained-1": _untrained,
 }
 
 
-def systems(k: int = 5, baselines: bool = True, sweep: tuple[int, ...] = ()) -> list[System]:
+def systems(
+    k: int = 5, baselines: bool = True, sweep: tuple[int, ...] = (), oracle: int | None = None
+) -> list[System]:
     """The comparison's systems in the order they run: the paper's four (greedy-1, rl-1,
-    greedy-k, MARS-k), the ``BASELINES`` (unless ``baselines`` is False), then MARS with each
-    other k of the ``sweep`` (k = 1 is rl-1, k = ``k`` MARS-k: not run twice)."""
+    greedy-k, MARS-k), the ``BASELINES`` (unless ``baselines`` is False), ``oracle-1`` (the
+    privileged teacher with a look-ahead of ``oracle`` greedy rounds, ``teacher.FULL`` to the
+    end; not run when None), then MARS with each other k of the ``sweep`` (k = 1 is rl-1,
+    k = ``k`` MARS-k: not run twice)."""
     out = [
         System("greedy-1", "greedy-1", 1, _agents(1), _greedy),
         System("rl-1", "rl-1", 1, _agents(1), _trained, mars=True),
@@ -114,6 +133,8 @@ def systems(k: int = 5, baselines: bool = True, sweep: tuple[int, ...] = ()) -> 
     if baselines:
         baseline_env = lambda config, size, readings: swarm_env(config, size, 1)  # noqa: E731
         out += [System(name, name, 1, baseline_env, make) for name, make in _BASELINE_POLICIES.items()]
+    if oracle is not None:
+        out.append(System("oracle-1", "oracle-1", 1, _agents(1), _oracle(oracle)))
     out += [
         System(f"MARS-{j}", f"MARS-{j}", j, _agents(j), _trained, table=False, mars=True)
         for j in sweep

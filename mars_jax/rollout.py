@@ -42,17 +42,24 @@ def rollout(
     round limit with ``lax.while_loop``; returns per-episode metrics (arrays over envs).
 
     ``policy(obs [k, *observation_shape], state) -> actions int32[k]`` runs per env; the default is
-    the greedy local planner (greedy-1 or greedy-k, by ``env.cfg.num_agents``).
+    the greedy local planner (greedy-1 or greedy-k, by ``env.cfg.num_agents``). A policy with
+    ``policy.batched = True`` is called once on the whole batch (obs [n, k, ...], states [n])
+    and returns int32[n, k] (``teacher.oracle``).
     """
 
     # One plan per agent: the observation, the masks and the turn. A policy that reads neither
     # (``uses_plans`` False: greedy-k) lets each of k > 1 agents plan in its turn instead (the
     # round-start plans would be planned again wherever a rendez-vous came first).
     share = env.cfg.num_agents == 1 or getattr(policy, "uses_plans", True)
+    batched = getattr(policy, "batched", False)  # called on the whole batch (``teacher.oracle``)
 
-    def one_round(state):
-        planned = env.with_plans(state) if share else state
-        actions = policy(env.observe(planned), planned)
+    def plan(state):
+        return env.with_plans(state) if share else state
+
+    def act(planned):
+        return policy(env.observe(planned), planned)
+
+    def play(planned, actions):
         state, _, terminated, truncated = env.play_round(planned, actions, params)
         return state, terminated, truncated
 
@@ -62,7 +69,9 @@ def rollout(
 
     def body(carry):
         states, done, terminated = carry
-        new, term, trunc = jax.vmap(one_round)(states)
+        planned = jax.vmap(plan)(states)
+        actions = policy(jax.vmap(env.observe)(planned), planned) if batched else jax.vmap(act)(planned)
+        new, term, trunc = jax.vmap(play)(planned, actions)
         keep = lambda a, b: jnp.where(done.reshape(-1, *(1,) * (a.ndim - 1)), b, a)  # noqa: E731
         states = jax.tree_util.tree_map(keep, new, states)
         return states, done | term | trunc, terminated | (term & ~done)

@@ -32,7 +32,7 @@ def small_run(tmp_path_factory):
     every reading coincides; MARS-2 shows that they reach the env)."""
     out = tmp_path_factory.mktemp("eval") / "out"
     argv = ["--sizes", "15", "--episodes", "3", "--agents", "1", "--k-sweep", "1,2", "--render", "1"]
-    argv += ["--new-squares", "own", "--comm-range", "2.5", "--time-repeats", "2"]
+    argv += ["--new-squares", "own", "--comm-range", "2.5", "--time-repeats", "2", "--oracle", "2"]
     rc = eval_cli.main([*argv, "--checkpoint", str(MODEL), "--out", str(out), "--no-progress"])
     return rc, out
 
@@ -44,7 +44,7 @@ def test_run_writes_results_figures_and_renders(small_run):
     assert payload["complete"] and list(payload["results"]) == ["15"]
     assert payload["args"]["time_repeats"] == 2
     systems = payload["results"]["15"]
-    assert list(systems) == ["greedy-1", "rl-1", "greedy-k", "MARS-k", *evaluation.BASELINES]
+    assert list(systems) == ["greedy-1", "rl-1", "greedy-k", "MARS-k", *evaluation.BASELINES, "oracle-1"]
     for res in systems.values():
         for metric in (*evaluation.METRICS, "time_per_maze_s", "time_vs_greedy_1"):
             assert np.isfinite(res["metrics"][metric]["mean"]), metric
@@ -54,7 +54,7 @@ def test_run_writes_results_figures_and_renders(small_run):
         assert Image.open(out / name).format == "PNG"
     rows = (out / "results.csv").read_text().splitlines()
     assert rows[0] == "size,system,agents,metric,mean,ci95"
-    assert len(rows) == 1 + 7 * (len(evaluation.METRICS) + 2)
+    assert len(rows) == 1 + 8 * (len(evaluation.METRICS) + 2)
     claims = (out / "claims.md").read_text()
     assert "MARS-1 / greedy-1 reward" in claims
     assert claims.startswith(
@@ -72,7 +72,7 @@ def test_run_writes_results_figures_and_renders(small_run):
         mars2["new_own"]["mean"] > mars2["new_squares"]["mean"]
     )  # unlimited range: equal (maps always merged)
     assert eval_cli.json_number(float("inf")) == "inf" and eval_cli.json_number(2.5) == 2.5  # strict JSON
-    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1"):
+    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1", "oracle-1"):
         gif = Image.open(out / "render" / f"L15_{name}_0.gif")
         assert gif.format == "GIF" and gif.n_frames >= 1 and gif.size[1] == 15 * 3 + 14
         assert Image.open(out / "render" / f"L15_{name}_0.png").format == "PNG"
@@ -200,6 +200,7 @@ CASES = {
     "no agents": (["--agents", "0"], "--agents must be at least 1"),
     "one episode": (["--episodes", "1"], "--episodes must be at least 2"),
     "no timing": (["--time-repeats", "0"], "--time-repeats must be at least 1"),
+    "bad oracle": (["--oracle", "soon"], "--oracle takes a number of rounds (0 or more) or 'full'"),
     "bad sweep": (["--k-sweep", "0,2"], "--k-sweep values must be at least 1"),
     "bad coverage": (["--coverage", "1.5"], "--coverage must be in (0, 1]"),
     "negative range": (["--comm-range", "-1"], "--comm-range must be at least 0"),

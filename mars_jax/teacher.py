@@ -1,0 +1,114 @@
+"""The privileged teacher (issue 29): the clairvoyant one-step improvement of greedy-1.
+
+At a decision the teacher tries every cluster action of the agent, plays greedy-1 after it on
+the ground truth (the env itself: the maze is known to the simulator, not to the agent) for
+``horizon`` more rounds or until the maze ends, and scores each action by the Eq. 1 reward
+summed over that look-ahead. With the whole remaining episode as the horizon this is the exact
+rollout improvement of greedy in this deterministic env: taking greedy's own cluster scores
+exactly what greedy goes on to earn, so the teacher's pick (greedy's cluster on ties) never
+earns less than greedy from the same state, and played at every decision its episode reward is
+at least greedy-1's (``tests/test_teacher.py`` checks both).
+
+Everything works on a batch of envs at once (``states`` stacked over n envs): every
+(env, action) pair is one item of a single ``vmap`` of n * A, not a ``vmap`` nested in the
+envs' (the searches' batching rules would be batched again as plain code). Cost: one decision
+is A = 25 look-aheads of up to ``horizon`` greedy rounds, run together, so the batch waits for
+its longest look-ahead.
+
+- ``action_values(env, states, params, horizon)``: float32[n, A], each action's look-ahead reward.
+- ``choose(plans, values)``: the teacher's action (greedy's cluster on ties, ``GREEDY`` at a dead end).
+- ``oracle(env, params, horizon)``: a batched policy for ``rollout.rollout`` (``oracle-1`` in eval.py).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mars_jax.env import GREEDY, SwarmEnv
+from mars_jax.policies import masked_argmax
+from mars_jax.types import EnvParams, EnvState, LocalPlan
+
+FULL = 1 << 30  # a horizon past any round limit: look ahead to the end of the maze
+
+
+def _repeat(tree, times: int):
+    return jax.tree_util.tree_map(lambda x: jnp.repeat(x, times, axis=0), tree)
+
+
+def greedy_return(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: int, done: jax.Array):
+    """float32[n]: the Eq. 1 reward greedy-k earns from ``states`` (stacked over n envs) in at
+    most ``horizon`` rounds, none where ``done`` (bool[n]) or once a maze ends."""
+    k = env.cfg.num_agents
+    greedy = jnp.full((k,), GREEDY, jnp.int32)
+
+    def one_round(s):
+        s, r, term, trunc = env.play_round(s.replace(plan=None), greedy, params)
+        return s, r.sum(), term | trunc
+
+    def cond(carry):
+        _, _, finished, t = carry
+        return ~jnp.all(finished) & (t < horizon)
+
+    def body(carry):
+        s, total, finished, t = carry
+        new, r, ended = jax.vmap(one_round)(s)
+        keep = lambda a, b: jnp.where(finished.reshape(-1, *(1,) * (a.ndim - 1)), b, a)  # noqa: E731
+        s = jax.tree_util.tree_map(keep, new, s)
+        return s, total + jnp.where(finished, 0.0, r), finished | ended, t + 1
+
+    init = (states.replace(plan=None), jnp.zeros(done.shape, jnp.float32), done, jnp.int32(0))
+    return jax.lax.while_loop(cond, body, init)[1]
+
+
+def action_values(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: int = FULL) -> jax.Array:
+    """float32[n, A]: for each env of ``states`` (one agent, stacked over n envs) and each
+    cluster action, the reward of the round that takes it plus greedy-1's over the next
+    ``horizon`` rounds (to the end of the maze with ``FULL``). An infeasible or looping action
+    plays Algorithm 1's fallback (the greedy goal), as it would in the env."""
+    if env.cfg.num_agents != 1:
+        raise ValueError(f"the teacher scores one agent's actions; the env has {env.cfg.num_agents}")
+    n, a = states.round.shape[0], env.cfg.num_actions
+    planned = states if states.plan is not None else jax.vmap(env.with_plans)(states)
+    pairs = _repeat(planned, a)
+    actions = jnp.tile(jnp.arange(a, dtype=jnp.int32), n)
+
+    def first(s, action):
+        s, r, term, trunc = env.play_round(s, action[None], params)
+        return s, r.sum(), term | trunc
+
+    after, reward, ended = jax.vmap(first)(pairs, actions)
+    later = greedy_return(env, after, params, horizon, ended) if horizon > 0 else 0.0
+    return (reward + later).reshape(n, a)
+
+
+def choose(plans: LocalPlan, values: jax.Array) -> jax.Array:
+    """int32[n]: the teacher's action from each env's plan (one agent: leaves [n, ...]) and
+    ``values`` [n, A]: the best frontier cluster, greedy's cluster where it ties the best, and
+    ``GREEDY`` at a dead end (no frontier: the global planner moves the agent)."""
+    best = masked_argmax(values, plans.frontier, GREEDY)
+    mine = plans.greedy_action
+    ties = jnp.take_along_axis(values, mine[:, None], axis=1)[:, 0] >= jnp.max(
+        jnp.where(plans.frontier, values, -jnp.inf), axis=1
+    )
+    return jnp.where(plans.dead_end, GREEDY, jnp.where(ties, mine, best)).astype(jnp.int32)
+
+
+def oracle(env: SwarmEnv, params: EnvParams, horizon: int = FULL):
+    """The teacher as a batched policy for ``rollout.rollout``: ``policy(obs [n, 1, ...],
+    states [n]) -> int32[n, 1]``, the states carrying their round's plans. Called on one env's
+    state (as ``render.record_episodes`` does, under its ``vmap``) it returns int32[1]."""
+
+    def policy(obs: jax.Array, states: EnvState) -> jax.Array:
+        single = states.round.ndim == 0
+        if single:
+            states = jax.tree_util.tree_map(lambda x: x[None], states)
+        if states.plan is None:
+            states = jax.vmap(env.with_plans)(states)
+        values = action_values(env, states, params, horizon)
+        plans = jax.tree_util.tree_map(lambda x: x[:, 0], states.plan)
+        actions = choose(plans, values)[:, None]
+        return actions[0] if single else actions
+
+    policy.batched = True  # called on the whole batch (``rollout``), not per env
+    return policy

@@ -1,0 +1,93 @@
+"""The privileged teacher: greedy's own cluster scores exactly what greedy goes on to earn, the
+clairvoyant one-step improvement never earns less than greedy-1, and the choice's ties and
+dead ends by hand."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mars_jax import rollout, teacher
+from mars_jax.env import GREEDY, SwarmEnv
+from mars_jax.types import LocalPlan
+
+SIZE, MAZES = 15, 6
+
+
+@pytest.fixture(scope="module")
+def world():
+    env = SwarmEnv(size=SIZE, num_agents=1)
+    params = env.default_params.replace(max_rounds=200)
+    states = rollout.new_mazes(env, jax.random.key(29), MAZES, params)
+    greedy = jax.jit(lambda s: rollout.rollout(env, s, params))  # one compilation for both tests
+    return env, params, states, greedy
+
+
+def _greedy_rounds(env, states, params, rounds):
+    step = jax.jit(jax.vmap(lambda s: env.play_round(s, jnp.full(1, GREEDY, jnp.int32), params)[0]))
+    for _ in range(rounds):
+        states = step(states)
+    return states
+
+
+def test_greedy_cluster_scores_what_greedy_earns(world):
+    """Taking greedy's cluster as the action and playing greedy after it is greedy: its value is
+    the reward greedy-1 earns from the state to the end of the maze, exactly (integer rewards)."""
+    env, params, states, greedy_rollout = world
+    states = _greedy_rounds(env, states, params, 3)  # a few rounds in: maps partly known
+    planned = jax.vmap(env.with_plans)(states)
+    values = np.asarray(jax.jit(lambda s: teacher.action_values(env, s, params))(planned))
+    assert values.shape == (MAZES, env.cfg.num_actions)
+    before = np.asarray(states.metrics.reward.sum(axis=1))
+    after = np.asarray(greedy_rollout(states)["reward"])
+    mine = np.asarray(planned.plan.greedy_action[:, 0])
+    np.testing.assert_array_equal(values[np.arange(MAZES), mine], after - before)
+    frontier = np.asarray(planned.plan.frontier[:, 0])
+    assert frontier.any(axis=1).all()  # no maze at a dead end yet: every row is a choice
+    spread = np.where(frontier, values, np.nan)
+    assert (np.nanmax(spread, axis=1) > np.nanmin(spread, axis=1)).any()  # the choice matters
+
+
+def test_oracle_never_earns_less_than_greedy(world):
+    """The rollout improvement of a deterministic env: played at every decision, the one-step
+    improvement of greedy-1 with exact look-aheads earns at least greedy-1's reward, maze by maze."""
+    env, params, states, greedy_rollout = world
+    greedy = greedy_rollout(states)
+    oracle = jax.jit(lambda s: rollout.rollout(env, s, params, teacher.oracle(env, params)))(states)
+    assert np.all(np.asarray(greedy["terminated"])) and np.all(np.asarray(oracle["terminated"]))
+    g, o = np.asarray(greedy["reward"]), np.asarray(oracle["reward"])
+    assert np.all(o >= g), (o, g)
+    assert o.sum() > g.sum()  # and it finds better choices on these mazes
+
+
+def _plans(frontier, greedy_action, dead_end) -> LocalPlan:
+    n, a = np.shape(frontier)
+    zeros = jnp.zeros((n, a), jnp.int32)
+    return LocalPlan(
+        feasible=jnp.asarray(frontier),
+        frontier=jnp.asarray(frontier),
+        goal=jnp.zeros((n, a, 2), jnp.int32),
+        goal_dist=zeros,
+        dead_end=jnp.asarray(dead_end),
+        greedy_goal=jnp.zeros((n, 2), jnp.int32),
+        greedy_action=jnp.asarray(greedy_action, jnp.int32),
+        field=jnp.zeros((n, 1, 1), jnp.int16),
+        origin=jnp.zeros((n, 2), jnp.int32),
+    )
+
+
+def test_choose_takes_the_best_frontier_cluster_and_greedy_on_ties():
+    frontier = np.zeros((4, 5), bool)
+    frontier[:, [1, 3, 4]] = True
+    values = jnp.asarray(
+        [
+            [9.0, 5.0, 0.0, 7.0, 6.0],  # best frontier 3 (9 is not a frontier cluster)
+            [0.0, 7.0, 0.0, 7.0, 2.0],  # 1 and 3 tie; greedy's is 3
+            [0.0, 4.0, 0.0, 4.0, 1.0],  # 1 and 3 tie; greedy's is 4: the first best
+            [0.0, 4.0, 0.0, 8.0, 1.0],  # a dead end
+        ]
+    )
+    plans = _plans(frontier, [1, 3, 4, 1], [False, False, False, True])
+    np.testing.assert_array_equal(np.asarray(teacher.choose(plans, values)), [3, 3, 1, GREEDY])
