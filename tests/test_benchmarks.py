@@ -211,3 +211,26 @@ def test_decision_benchmark_imports_another_revision_beside_this_one():
     theirs = decision.load_library("HEAD")
     assert theirs["env"] is not env and theirs["env"].SwarmEnv is not env.SwarmEnv
     assert sys.modules["mars_jax.env"] is env and theirs["env"].__name__ == "mars_jax.env"
+
+
+def test_teacher_benchmark_rows_and_bad_input(tmp_path):
+    from benchmarks import teacher as teacher_benchmark
+
+    out = tmp_path / "teacher.json"
+    argv = ["--size", "15", "--mazes", "2", "--horizons", "1"]
+    assert teacher_benchmark.main([*argv, "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["system"] for r in rows] == ["greedy-1", "rl-1", "oracle-1"]
+    assert rows[0]["per_greedy"] == 1.0 and rows[2]["horizon"] == 1 and rows[2]["seconds"] > 0
+    for bad, message in [
+        (["--horizons", "soon"], "--horizons takes rounds"),
+        (["--size", "3"], "--size must be at least"),
+        (["--model", str(tmp_path / "none")], "is not a model directory"),
+    ]:
+        try:
+            teacher_benchmark.main([*bad, "--out", str(tmp_path / "bad.json")])
+        except SystemExit as e:
+            assert message in str(e.code)
+        else:
+            raise AssertionError(bad)
+    assert not (tmp_path / "bad.json").exists()
