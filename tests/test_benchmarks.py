@@ -217,11 +217,11 @@ def test_teacher_benchmark_rows_and_bad_input(tmp_path):
     from benchmarks import teacher as teacher_benchmark
 
     out = tmp_path / "teacher.json"
-    argv = ["--size", "15", "--mazes", "2", "--horizons", "1"]
+    argv = ["--size", "15", "--mazes", "2", "--horizons", "0"]
     assert teacher_benchmark.main([*argv, "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    assert [r["system"] for r in rows] == ["greedy-1", "rl-1", "oracle-1"]
-    assert rows[0]["per_greedy"] == 1.0 and rows[2]["horizon"] == 1 and rows[2]["seconds"] > 0
+    assert [r["system"] for r in rows] == ["greedy-1", "rl-1", "oracle-0"]
+    assert rows[0]["per_greedy"] == 1.0 and rows[2]["horizon"] == 0 and rows[2]["seconds"] > 0
     for bad, message in [
         (["--horizons", "soon"], "--horizons takes rounds"),
         (["--size", "3"], "--size must be at least"),
