@@ -86,7 +86,7 @@ def build_parser() -> Parser:
         metavar="H",
         help="add oracle-1, the privileged teacher (sees the maze): at each decision every cluster "
         "followed by greedy-1 for H rounds ('full': to the end; costs about 25 x H greedy rounds a "
-        "decision), the best kept",
+        "decision), the best kept; not rendered",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per system)")
     p.add_argument("--devices", type=int, help="devices to spread the episodes over (default: all JAX sees)")
@@ -390,7 +390,7 @@ def run_system(run: EvalRun, size: int, system) -> None:
     write_results(run.out, run.payload)
     label = f"L={size} {system.label}"
     report_system(label, summary, entry, seconds, params.max_rounds, args.no_progress)
-    if args.render and system.table:
+    if args.render and system.table and system.render:
         stem = f"L{size}_{system.label}"
         render_system(run.out / "render", stem, env, policy, key, params, args, metrics["rounds"])
 

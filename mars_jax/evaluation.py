@@ -72,6 +72,7 @@ class System:
     make_policy: PolicyMaker
     table: bool = True
     mars: bool = False
+    render: bool = True  # ``eval.py --render`` draws it (the teacher's batched look-aheads: not)
 
     def build(
         self,
@@ -134,7 +135,7 @@ def systems(
         baseline_env = lambda config, size, readings: swarm_env(config, size, 1)  # noqa: E731
         out += [System(name, name, 1, baseline_env, make) for name, make in _BASELINE_POLICIES.items()]
     if oracle is not None:
-        out.append(System("oracle-1", "oracle-1", 1, _agents(1), _oracle(oracle)))
+        out.append(System("oracle-1", "oracle-1", 1, _agents(1), _oracle(oracle), render=False))
     out += [
         System(f"MARS-{j}", f"MARS-{j}", j, _agents(j), _trained, table=False, mars=True)
         for j in sweep

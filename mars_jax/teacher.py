@@ -96,19 +96,12 @@ def choose(plans: LocalPlan, values: jax.Array) -> jax.Array:
 
 def oracle(env: SwarmEnv, params: EnvParams, horizon: int = FULL):
     """The teacher as a batched policy for ``rollout.rollout``: ``policy(obs [n, 1, ...],
-    states [n]) -> int32[n, 1]``, the states carrying their round's plans. Called on one env's
-    state (as ``render.record_episodes`` does, under its ``vmap``) it returns int32[1]."""
+    states [n]) -> int32[n, 1]``, the states carrying their round's plans."""
 
     def policy(obs: jax.Array, states: EnvState) -> jax.Array:
-        single = states.round.ndim == 0
-        if single:
-            states = jax.tree_util.tree_map(lambda x: x[None], states)
-        if states.plan is None:
-            states = jax.vmap(env.with_plans)(states)
         values = action_values(env, states, params, horizon)
         plans = jax.tree_util.tree_map(lambda x: x[:, 0], states.plan)
-        actions = choose(plans, values)[:, None]
-        return actions[0] if single else actions
+        return choose(plans, values)[:, None]
 
     policy.batched = True  # called on the whole batch (``rollout``), not per env
     return policy

@@ -72,7 +72,8 @@ def test_run_writes_results_figures_and_renders(small_run):
         mars2["new_own"]["mean"] > mars2["new_squares"]["mean"]
     )  # unlimited range: equal (maps always merged)
     assert eval_cli.json_number(float("inf")) == "inf" and eval_cli.json_number(2.5) == 2.5  # strict JSON
-    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1", "oracle-1"):
+    assert not list((out / "render").glob("L15_oracle-1_*"))  # the teacher is not rendered
+    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1"):
         gif = Image.open(out / "render" / f"L15_{name}_0.gif")
         assert gif.format == "GIF" and gif.n_frames >= 1 and gif.size[1] == 15 * 3 + 14
         assert Image.open(out / "render" / f"L15_{name}_0.png").format == "PNG"
