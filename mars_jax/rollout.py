@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +31,12 @@ def episode_metrics(state: EnvState, terminated: jax.Array) -> dict[str, jax.Arr
         "coverage": state.free_known / jnp.maximum(state.free_total, 1),  # tracked by the env
         "terminated": terminated,
     }
+
+
+def unless_done(done: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` (a pytree stacked over n envs) except where ``done`` (bool[n]): there ``old``."""
+    keep = lambda a, b: jnp.where(done.reshape(-1, *(1,) * (a.ndim - 1)), b, a)  # noqa: E731
+    return jax.tree_util.tree_map(keep, new, old)
 
 
 def rollout(
@@ -72,8 +79,7 @@ def rollout(
         planned = jax.vmap(plan)(states)
         actions = policy(jax.vmap(env.observe)(planned), planned) if batched else jax.vmap(act)(planned)
         new, term, trunc = jax.vmap(play)(planned, actions)
-        keep = lambda a, b: jnp.where(done.reshape(-1, *(1,) * (a.ndim - 1)), b, a)  # noqa: E731
-        states = jax.tree_util.tree_map(keep, new, states)
+        states = unless_done(done, new, states)
         return states, done | term | trunc, terminated | (term & ~done)
 
     n = states.round.shape[0]

@@ -25,6 +25,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mars_jax import rollout
 from mars_jax.env import GREEDY, SwarmEnv
 from mars_jax.policies import masked_argmax
 from mars_jax.types import EnvParams, EnvState, LocalPlan
@@ -53,8 +54,7 @@ def greedy_return(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: i
     def body(carry):
         s, total, finished, t = carry
         new, r, ended = jax.vmap(one_round)(s)
-        keep = lambda a, b: jnp.where(finished.reshape(-1, *(1,) * (a.ndim - 1)), b, a)  # noqa: E731
-        s = jax.tree_util.tree_map(keep, new, s)
+        s = rollout.unless_done(finished, new, s)
         return s, total + jnp.where(finished, 0.0, r), finished | ended, t + 1
 
     init = (states.replace(plan=None), jnp.zeros(done.shape, jnp.float32), done, jnp.int32(0))
