@@ -186,13 +186,19 @@ def test_decision_benchmark_times_the_round_and_its_parts(tmp_path, capsys):
     assert (row["size"], row["agents"], row["envs"]) == (15, 2, 2)
     assert all(row[f"this:{part}_ms"] > 0 for part in decision.PARTS) and row["this:rl_per_greedy"] > 0
     assert row["this:floor_per_greedy"] > 1  # greedy's round plus a forward pass
-    for bad, message in [
+    cases = [
         (["--num-envs", "x"], "--num-envs takes positive integers"),
         (["--model", str(tmp_path / "none")], "is not a model directory"),
         (["--baseline", "no-such-revision"], "is not a git revision"),
-    ]:
+    ]
+    _refuses(decision.main, cases, tmp_path)
+
+
+def _refuses(main, cases: list[tuple[list[str], str]], tmp_path) -> None:
+    """Each (argv, message): ``main(argv)`` exits naming the problem and writes nothing."""
+    for bad, message in cases:
         try:
-            decision.main([*bad, "--out", str(tmp_path / "bad.json")])
+            main([*bad, "--out", str(tmp_path / "bad.json")])
         except SystemExit as e:
             assert message in str(e.code)
         else:
@@ -222,15 +228,9 @@ def test_teacher_benchmark_rows_and_bad_input(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert [r["system"] for r in rows] == ["greedy-1", "rl-1", "oracle-0"]
     assert rows[0]["per_greedy"] == 1.0 and rows[2]["horizon"] == 0 and rows[2]["seconds"] > 0
-    for bad, message in [
+    cases = [
         (["--horizons", "soon"], "--horizons takes rounds"),
         (["--size", "3"], "--size must be at least"),
         (["--model", str(tmp_path / "none")], "is not a model directory"),
-    ]:
-        try:
-            teacher_benchmark.main([*bad, "--out", str(tmp_path / "bad.json")])
-        except SystemExit as e:
-            assert message in str(e.code)
-        else:
-            raise AssertionError(bad)
-    assert not (tmp_path / "bad.json").exists()
+    ]
+    _refuses(teacher_benchmark.main, cases, tmp_path)
