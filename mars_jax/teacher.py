@@ -16,6 +16,9 @@ is A = 25 look-aheads of up to ``horizon`` greedy rounds, run together, so the b
 its longest look-ahead.
 
 - ``action_values(env, states, params, horizon)``: float32[n, A], each action's look-ahead reward.
+- ``nearest_values(env, states, params, horizon, m)``: the same for the ``m`` nearest frontier
+  clusters only (``nearest_frontier``), ``-inf`` elsewhere: about A / m times cheaper, and the
+  clusters the teacher picks lie among them in nearly every state (``benchmarks/teacher_probe.py``).
 - ``choose(plans, values)``: the teacher's action (greedy's cluster on ties, ``GREEDY`` at a dead end).
 - ``oracle(env, params, horizon)``: a batched policy for ``rollout.rollout`` (``oracle-1`` in eval.py).
 """
@@ -80,6 +83,41 @@ def action_values(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: i
     after, reward, ended = jax.vmap(first)(pairs, actions)
     later = greedy_return(env, after, params, horizon, ended) if horizon > 0 else 0.0
     return (reward + later).reshape(n, a)
+
+
+def nearest_frontier(plans: LocalPlan, m: int) -> jax.Array:
+    """int32[n, m]: each env's ``m`` frontier clusters of the shortest paths to their goals
+    (plans with leaves [n, ...]), nearest first, ties by index; past the env's frontier clusters
+    the row repeats greedy's (so every slot is a valid action)."""
+    dist = jnp.where(plans.frontier, plans.goal_dist, jnp.iinfo(jnp.int32).max)
+    order = jnp.argsort(dist, axis=1, stable=True)[:, :m].astype(jnp.int32)
+    valid = jnp.take_along_axis(plans.frontier, order, axis=1)
+    return jnp.where(valid, order, plans.greedy_action[:, None])
+
+
+def nearest_values(
+    env: SwarmEnv, states: EnvState, params: EnvParams, horizon: int = FULL, m: int = 6
+) -> jax.Array:
+    """float32[n, A]: ``action_values`` for each env's ``m`` nearest frontier clusters
+    (``nearest_frontier``), ``-inf`` for every other action: n * m look-aheads instead of n * A.
+    A dead end's row is all ``-inf`` (``choose`` gives ``GREEDY`` there)."""
+    if env.cfg.num_agents != 1:
+        raise ValueError(f"the teacher scores one agent's actions; the env has {env.cfg.num_agents}")
+    n, a = states.round.shape[0], env.cfg.num_actions
+    planned = states if states.plan is not None else jax.vmap(env.with_plans)(states)
+    plans = jax.tree_util.tree_map(lambda x: x[:, 0], planned.plan)
+    order = nearest_frontier(plans, m)
+
+    def first(s, action):
+        s, r, term, trunc = env.play_round(s, action[None], params)
+        return s, r.sum(), term | trunc
+
+    after, reward, ended = jax.vmap(first)(_repeat(planned, m), order.reshape(-1))
+    later = greedy_return(env, after, params, horizon, ended) if horizon > 0 else 0.0
+    values = (reward + later).reshape(n, m)
+    values = jnp.where(jnp.take_along_axis(plans.frontier, order, axis=1), values, -jnp.inf)
+    # Repeated slots (greedy's cluster standing in) write the same value twice: no conflict.
+    return jnp.full((n, a), -jnp.inf).at[jnp.arange(n)[:, None], order].max(values)
 
 
 def choose(plans: LocalPlan, values: jax.Array) -> jax.Array:

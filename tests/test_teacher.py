@@ -32,13 +32,21 @@ def _greedy_rounds(env, states, params, rounds):
     return states
 
 
-def test_greedy_cluster_scores_what_greedy_earns(world):
-    """Taking greedy's cluster as the action and playing greedy after it is greedy: its value is
-    the reward greedy-1 earns from the state to the end of the maze, exactly (integer rewards)."""
-    env, params, states, greedy_rollout = world
-    states = _greedy_rounds(env, states, params, 3)  # a few rounds in: maps partly known
+@pytest.fixture(scope="module")
+def decision(world):
+    """A few rounds in (maps partly known): the states, planned, and the full teacher's values."""
+    env, params, states, _ = world
+    states = _greedy_rounds(env, states, params, 3)
     planned = jax.vmap(env.with_plans)(states)
     values = np.asarray(jax.jit(lambda s: teacher.action_values(env, s, params))(planned))
+    return states, planned, values
+
+
+def test_greedy_cluster_scores_what_greedy_earns(world, decision):
+    """Taking greedy's cluster as the action and playing greedy after it is greedy: its value is
+    the reward greedy-1 earns from the state to the end of the maze, exactly (integer rewards)."""
+    env, params, _, greedy_rollout = world
+    states, planned, values = decision
     assert values.shape == (MAZES, env.cfg.num_actions)
     before = np.asarray(states.metrics.reward.sum(axis=1))
     after = np.asarray(greedy_rollout(states)["reward"])
@@ -60,6 +68,40 @@ def test_oracle_never_earns_less_than_greedy(world):
     g, o = np.asarray(greedy["reward"]), np.asarray(oracle["reward"])
     assert np.all(o >= g), (o, g)
     assert o.sum() > g.sum()  # and it finds better choices on these mazes
+
+
+def test_nearest_values_are_the_full_values_of_the_nearest_clusters(world, decision):
+    """The cheaper teacher scores exactly what the full one scores on its m nearest frontier
+    clusters (the same look-aheads) and nothing elsewhere; greedy's cluster is among them."""
+    env, params, _, _ = world
+    _, planned, full = decision
+    m = 3
+    near = np.asarray(jax.jit(lambda s: teacher.nearest_values(env, s, params, m=m))(planned))
+    plans = jax.tree_util.tree_map(lambda x: x[:, 0], planned.plan)
+    order = np.asarray(teacher.nearest_frontier(plans, m))
+    frontier, dist = np.asarray(plans.frontier), np.asarray(plans.goal_dist)
+    for i in range(MAZES):
+        chosen = set(order[i].tolist())
+        assert chosen <= set(np.flatnonzero(frontier[i]).tolist())
+        assert int(plans.greedy_action[i]) in chosen
+        assert len(chosen) == min(m, frontier[i].sum())
+        # no frontier cluster left out is nearer than one taken
+        left = [a for a in np.flatnonzero(frontier[i]) if a not in chosen]
+        assert all(dist[i, a] >= max(dist[i, b] for b in chosen) for a in left)
+        for a in range(env.cfg.num_actions):
+            assert near[i, a] == (full[i, a] if a in chosen else -np.inf)
+
+
+def test_nearest_frontier_by_hand():
+    """Nearest first, ties by index, and greedy's cluster fills the slots past the frontier."""
+    frontier = np.zeros((2, 25), bool)
+    frontier[0, [3, 7, 12, 20]] = True
+    frontier[1, [5]] = True
+    dist = np.full((2, 25), -1, np.int32)
+    dist[0, [3, 7, 12, 20]] = [9, 4, 4, 2]
+    dist[1, 5] = 6
+    plans = _plans(frontier, [20, 5], [False, False])._replace(goal_dist=jnp.asarray(dist))
+    np.testing.assert_array_equal(teacher.nearest_frontier(plans, 3), [[20, 7, 12], [5, 5, 5]])
 
 
 def _plans(frontier, greedy_action, dead_end) -> LocalPlan:
