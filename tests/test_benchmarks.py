@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 from benchmarks import world
 
 
@@ -234,3 +236,58 @@ def test_teacher_benchmark_rows_and_bad_input(tmp_path):
         (["--model", str(tmp_path / "none")], "is not a model directory"),
     ]
     _refuses(teacher_benchmark.main, cases, tmp_path)
+
+
+def _probe_data(rng, n: int, signal: float):
+    """Labelled states for the teacher probe's fits: 3 candidate clusters per state (greedy's
+    is 0), advantages ``signal`` times feature 4's difference plus noise."""
+    from mars_jax.observations import NUM_FEATURES
+
+    obs = rng.uniform(0, 1, (n, 25, NUM_FEATURES)).astype(np.float32)
+    extra = rng.uniform(0, 1, (n, 25, 5)).astype(np.float32)
+    values = np.full((n, 25), -np.inf, np.float32)
+    for a in (0, 1, 6):
+        values[:, a] = signal * (obs[:, a, 4] - obs[:, 0, 4]) + rng.normal(0, 1, n) * (a != 0)
+    maze = np.arange(n) % 16
+    return {"obs": obs, "extra": extra, "values": values, "greedy": np.zeros(n, int), "maze": maze}
+
+
+def test_teacher_probe_linear_fit_finds_a_planted_signal_and_not_a_missing_one():
+    """On held-out mazes the linear fit recovers advantages that follow a feature (high R^2,
+    its predicted gains real) and finds nothing where they are noise."""
+    from benchmarks import teacher_probe
+
+    rng = np.random.default_rng(0)
+    planted = teacher_probe.linear_fits(_probe_data(rng, 800, 40.0))
+    assert [r["columns"] for r in planted] == ["12 features", "+ observable extras", "+ privileged extras"]
+    assert all(r["held_r2"] > 0.9 and r["actually_better"] > 0.9 and r["mean_gain"] > 5 for r in planted)
+    noise = teacher_probe.linear_fits(_probe_data(rng, 800, 0.0))
+    assert all(r["held_r2"] < 0.05 for r in noise)
+
+
+def test_teacher_probe_label_stats_by_hand():
+    """Two states: greedy's cluster 12; the teacher prefers cluster 13 (a neighbour 1 step farther,
+    +4) in the first and nothing in the second (cluster 0, far, -10)."""
+    from benchmarks import teacher_probe
+
+    obs = np.zeros((2, 25, 12), np.float32)
+    obs[:, 13, 2] = 1 / 96  # goal_dist / path_bound: one step farther than greedy's
+    obs[:, 0, 2] = 30 / 96
+    values = np.full((2, 25), -np.inf, np.float32)
+    values[0, [12, 13]] = [100.0, 104.0]
+    values[1, [12, 0]] = [50.0, 40.0]
+    stats = teacher_probe.label_stats({"obs": obs, "values": values, "greedy": np.array([12, 12])})
+    assert stats["states"] == 2 and stats["teacher_differs"] == 0.5 and stats["mean_advantage"] == 2.0
+    assert stats["twin_moves"] == 1 and stats["twin_mean"] == 4.0 and stats["twin_better"] == 1.0
+
+
+def test_teacher_probe_refuses_bad_input(tmp_path):
+    from benchmarks import teacher_probe
+
+    cases = [
+        (["--mazes", "4"], "--mazes must be at least 8"),
+        (["--m", "1"], "--m must be at least 2"),
+        (["--size", "3"], "--size must be at least"),
+        (["--model", str(tmp_path / "none")], "is not a model directory"),
+    ]
+    _refuses(teacher_probe.main, cases, tmp_path)
