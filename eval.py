@@ -370,6 +370,7 @@ def run_system(run: EvalRun, size: int, system) -> None:
         env, policy, key, args.episodes, params, run.mesh, args.time_repeats
     )
     summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
+    summary |= evaluation.coverage_summary(metrics["coverage_makespan"], args.coverage)
     summary["time_per_maze_s"] = {"mean": seconds / args.episodes, "ci95": 0.0}
     results = run.payload["results"].setdefault(str(size), {})
     base = results["greedy-1"]["metrics"] if "greedy-1" in results else summary  # greedy-1 runs first
@@ -382,6 +383,7 @@ def run_system(run: EvalRun, size: int, system) -> None:
         "metrics": summary,
         "terminated": float(np.mean(metrics["terminated"])),
         "wall_s": seconds,
+        "coverage_curve": evaluation.coverage_curve(metrics["coverage_makespan"]),
     }
     if system.table:
         results[system.name] = entry
@@ -420,6 +422,7 @@ def finish(payload: dict, out: Path, k: int) -> None:
     (out / "claims.md").write_text(claims + "\n")
     plots.fig4a_reward(payload, out / "fig4a_reward.png")
     plots.fig4b_time(payload, out / "fig4b_time.png")
+    plots.coverage_vs_makespan(payload, out / "coverage_makespan.png")
     if any(len(v) > 1 for v in payload["k_sweep"].values()):
         plots.fig4c_agents(payload, out / "fig4c_agents.png")
     print(plots.terminal_table(payload))

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mars_jax import batching, lidar, maps, maze, moves, observations, planners, rewards, spaces
+from mars_jax import batching, coverage, lidar, maps, maze, moves, observations, planners, rewards, spaces
 from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics, StepInfo, SwarmInfo
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
@@ -57,9 +57,9 @@ def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentSta
 
 
 def zero_metrics(k: int) -> Metrics:
-    """Every counter of ``Metrics`` at zero for ``k`` agents."""
+    """Every counter of ``Metrics`` at zero for ``k`` agents (no coverage level reached)."""
     zi = jnp.zeros(k, jnp.int32)
-    return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi, zi, zi)
+    return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi, zi, zi, zi, coverage.unreached())
 
 
 class _Base:
@@ -107,16 +107,22 @@ class _Base:
             keys = jax.vmap(lambda i: jax.random.fold_in(k_start, i))(jnp.arange(k))
             starts = jax.vmap(maze.sample_free_cell, in_axes=(0, None))(keys, truth)
         agents = init_agents(truth, starts, self.cfg)
+        first_scan = jnp.sum(agents.map != maps.UNKNOWN, axis=(1, 2), dtype=jnp.int32)
         agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
         swarm_map = jnp.max(agents.map, axis=0)
         free = truth == maps.FREE
+        free_total = jnp.sum(free, dtype=jnp.int32)
+        free_known = jnp.sum(free & (swarm_map != maps.UNKNOWN), dtype=jnp.int32)
+        metrics = zero_metrics(k)
+        at_start = coverage.reached(metrics.coverage_makespan, free_known, free_total, jnp.int32(0))
+        metrics = metrics.replace(first_scan=first_scan, coverage_makespan=at_start)
         return EnvState(
             truth=truth,
             swarm_map=swarm_map,
             agents=agents,
-            free_total=jnp.sum(free, dtype=jnp.int32),
-            free_known=jnp.sum(free & (swarm_map != maps.UNKNOWN), dtype=jnp.int32),
-            metrics=zero_metrics(k),
+            free_total=free_total,
+            free_known=free_known,
+            metrics=metrics,
             round=jnp.int32(0),
             key=k_next,
         )
@@ -273,6 +279,8 @@ class SwarmEnv(_Base):
             map=moves.rendezvous(moved.agent_map, agents.pos, params.comm_range), scanned=moved.scanned
         )
         one = acts.astype(jnp.int32)
+        free_known = state.free_known + moved.new_free
+        reached = coverage.reached(m.coverage_makespan, free_known, state.free_total, walked.max())
         metrics = Metrics(
             reward=m.reward.at[i].add(reward),
             steps=walked,
@@ -282,10 +290,10 @@ class SwarmEnv(_Base):
             infeasible=m.infeasible.at[i].add(one * choice.infeasible),
             new_squares=m.new_squares.at[i].add(moved.new),
             new_own=m.new_own.at[i].add(moved.new_own),
+            first_scan=m.first_scan,
+            coverage_makespan=reached,
         )
-        state = state.replace(
-            agents=agents, swarm_map=moved.swarm_map, free_known=state.free_known + moved.new_free
-        )
+        state = state.replace(agents=agents, swarm_map=moved.swarm_map, free_known=free_known)
         return state.replace(metrics=metrics), reward
 
     @staticmethod
@@ -507,7 +515,7 @@ class ExplorationEnv(_Base):
             agents=_set(state.agents, 0, agent),
             swarm_map=reloc.swarm_map,
             free_known=reloc.free_known,
-            metrics=self._count(state.metrics, move, reloc, relocation),
+            metrics=self._count(state.metrics, move, reloc, relocation, state.free_total),
             round=state.round + 1,
         )
 
@@ -572,15 +580,20 @@ class ExplorationEnv(_Base):
         )
 
     @staticmethod
-    def _count(m: Metrics, move: _LocalMove, reloc: _Relocation, relocation: jax.Array) -> Metrics:
-        """The maze's counters after one transition (a move and any relocation)."""
+    def _count(m: Metrics, move: _LocalMove, reloc: _Relocation, relocation, free_total) -> Metrics:
+        """The maze's counters after one transition (a move and any relocation; ``free_total``
+        the maze's FREE cells)."""
+        steps = m.steps + move.steps + reloc.steps
+        reached = coverage.reached(m.coverage_makespan, reloc.free_known, free_total, steps.max())
         return Metrics(
             reward=m.reward + move.reward + relocation,
-            steps=m.steps + move.steps + reloc.steps,
+            steps=steps,
             decisions=m.decisions + 1,
             global_calls=m.global_calls + move.dead_end.astype(jnp.int32),
             fallbacks=m.fallbacks,
             infeasible=m.infeasible + (~move.feasible).astype(jnp.int32),
             new_squares=m.new_squares + move.new + reloc.new,
             new_own=m.new_own + move.new + reloc.new,  # one agent: G_i is U
+            first_scan=m.first_scan,
+            coverage_makespan=reached,
         )

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh
 
-from mars_jax import cli, maze, policies, rollout, sharding, teacher
+from mars_jax import cli, coverage, maze, policies, rollout, sharding, teacher
 from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvParams
 
@@ -30,7 +30,9 @@ METRICS = (
     "rounds",
     "new_squares",
     "new_own",
+    "overlap",  # cells revealed by the agents' own scans per cell known (1.0: none twice)
 )
+HEADLINE_LEVELS = (0.5, 0.8)  # the swarm's time to coverage: ``makespan_50``, ``makespan_80``
 
 
 def swarm_env(config: Any, size: int, k: int, readings: dict[str, str] | None = None) -> SwarmEnv:
@@ -195,6 +197,33 @@ def summarise(values: np.ndarray) -> dict[str, float]:
     v = np.asarray(values, np.float64)
     half = 1.96 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
     return {"mean": float(v.mean()), "ci95": float(half)}
+
+
+def coverage_levels(stop: float) -> tuple[float, ...]:
+    """The levels whose makespan a run reports: 50% and 80%, and past 80% every tracked level
+    (a multiple of 5%) up to the run's stop coverage ``stop``."""
+    past = tuple(lv for lv in coverage.LEVELS if 0.8 < lv <= stop + 1e-9)
+    return HEADLINE_LEVELS + past
+
+
+def coverage_summary(coverage_makespan: np.ndarray, stop: float) -> dict[str, dict[str, float]]:
+    """``makespan_<pct>`` for each of ``coverage_levels(stop)``: the mean makespan (and its 95%
+    half-width) at which the swarm map reached the level, over the mazes that reached it
+    (``reached``: their share); a level no maze reached has no entry."""
+    out = {}
+    for level in coverage_levels(stop):
+        at = np.asarray(coverage.makespan_at(coverage_makespan, level))
+        got = at[at >= 0]
+        if len(got):
+            out[f"makespan_{round(level * 100)}"] = {**summarise(got), "reached": float(len(got) / len(at))}
+    return out
+
+
+def coverage_curve(coverage_makespan: np.ndarray) -> dict[str, list[float]]:
+    """The coverage-vs-makespan curve: mean makespan over the mazes at each level every maze
+    reached (``coverage.curve``)."""
+    levels, makespan = coverage.curve(coverage_makespan)
+    return {"levels": [float(v) for v in levels], "makespan": [float(v) for v in makespan]}
 
 
 def ratio(results: dict, num: str, den: str, metric: str) -> float | None:

@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from mars_jax.evaluation import SYSTEMS  # noqa: E402
 
 STYLE = {"greedy-1": "o--", "rl-1": "s--", "greedy-k": "^-", "MARS-k": "D-"}
+RATIOS = ("coverage", "overlap", "time_vs_greedy_1", "time_per_maze_s", "reward_vs_greedy_1")  # no interval
 
 
 def _write(fig, path: str | Path) -> Path:
@@ -103,6 +104,26 @@ def fig4c_agents(payload: dict, path: str | Path) -> Path:
     return _save(fig, ax, path, "agents k", "MARS total reward", "Fig. 4c: MARS reward vs number of agents")
 
 
+def coverage_vs_makespan(payload: dict, path: str | Path) -> Path:
+    """The swarm map's coverage against the makespan (mean over mazes of the makespan at each
+    5% level), one panel per size and one line per system: how soon each system knows the maze."""
+    sizes = list(payload["results"])
+    fig, axes = plt.subplots(1, len(sizes), figsize=(5 * len(sizes), 4), squeeze=False)
+    for ax, size in zip(axes[0], sizes, strict=True):
+        for name, res in payload["results"][size].items():
+            curve = res.get("coverage_curve")
+            if curve and curve["levels"]:
+                style = STYLE.get(name, "-")
+                ax.plot(curve["makespan"], curve["levels"], style, markersize=3, label=_label(name, payload))
+        ax.set_xlabel("makespan (steps of the busiest agent)")
+        ax.set_title(f"L={size}", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0][0].set_ylabel("share of FREE cells known to the swarm")
+    fig.suptitle("coverage vs makespan (mean over mazes)")
+    return _write(fig, path)
+
+
 def terminal_table(payload: dict) -> str:
     """A Markdown table: mean +- 95% of the main metrics per size and system."""
     cols = [
@@ -111,6 +132,9 @@ def terminal_table(payload: dict) -> str:
         ("makespan", "makespan"),
         ("decisions", "decisions"),
         ("coverage", "coverage"),
+        ("makespan_50", "makespan to 50%"),
+        ("makespan_80", "makespan to 80%"),
+        ("overlap", "overlap"),
         ("global_calls", "global calls"),
         ("fallbacks", "fallbacks"),
         ("time_per_maze_s", "s / maze"),
@@ -128,7 +152,7 @@ def terminal_table(payload: dict) -> str:
                     s = {"mean": res["metrics"]["reward"]["mean"] / base}
                 if s is None:
                     cells.append("")
-                elif key in ("coverage", "time_vs_greedy_1", "time_per_maze_s", "reward_vs_greedy_1"):
+                elif key in RATIOS:
                     cells.append(f"{s['mean']:.3g}")
                 else:
                     cells.append(f"{s['mean']:.1f} ± {s['ci95']:.1f}")

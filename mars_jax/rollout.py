@@ -8,14 +8,17 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from mars_jax import coverage
 from mars_jax.env import SwarmEnv
 from mars_jax.policies import greedy_policy
 from mars_jax.types import EnvParams, EnvState
 
 
 def episode_metrics(state: EnvState, terminated: jax.Array) -> dict[str, jax.Array]:
-    """Per-episode numbers of a finished maze (swarm totals; makespan = most steps walked)."""
+    """Per-episode numbers of a finished maze (swarm totals; makespan = most steps walked;
+    ``overlap`` and ``coverage_makespan`` int32[coverage.STEPS]: ``mars_jax.coverage``)."""
     m = state.metrics
+    known = jnp.sum(state.swarm_map != 0)
     return {
         "reward": m.reward.sum(),
         "steps": m.steps.sum(),
@@ -27,7 +30,9 @@ def episode_metrics(state: EnvState, terminated: jax.Array) -> dict[str, jax.Arr
         "new_squares": m.new_squares.sum(),  # cells new to the swarm map, summed over moves
         "new_own": m.new_own.sum(),  # cells new to the mover's own map, summed over moves
         "rounds": state.round,
-        "known_cells": jnp.sum(state.swarm_map != 0),
+        "known_cells": known,
+        "overlap": coverage.overlap(m.first_scan, m.new_own, known),
+        "coverage_makespan": m.coverage_makespan,
         "coverage": state.free_known / jnp.maximum(state.free_total, 1),  # tracked by the env
         "terminated": terminated,
     }

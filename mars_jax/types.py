@@ -173,6 +173,10 @@ class Metrics:
     infeasible: chex.Array
     new_squares: chex.Array  # cells the agent's moves made known in the swarm map U
     new_own: chex.Array  # cells its moves made known in its own map G_i (not counting rendez-vous)
+    first_scan: chex.Array  # int32[k] cells its first scan revealed (``coverage.overlap``)
+    # Swarm-level, not per agent: int32[coverage.STEPS], the makespan after the move that first
+    # took U to 5%, 10%, ..., 100% of the FREE cells (-1: not yet; ``coverage.reached``).
+    coverage_makespan: chex.Array
 
 
 class LocalPlan(NamedTuple):

@@ -249,6 +249,21 @@ def test_invariants_along_greedy_rollouts(greedy_rollouts, k):
         assert (swarm[known] == truth[known]).all()
         assert ((a_maps != U) <= known[:, None]).all()  # the swarm map contains every map
         assert (a_maps[a_maps != U] == np.broadcast_to(truth[:, None], a_maps.shape)[a_maps != U]).all()
+        # The swarm metrics (mars_jax.coverage): levels are reached in order and never move once
+        # set, at most at the makespan now; the agents reveal at least the known cells, one agent
+        # exactly them.
+        at, was = np.asarray(after.metrics.coverage_makespan), np.asarray(before.metrics.coverage_makespan)
+        makespan = np.asarray(after.metrics.steps).max(axis=1)
+        for e in range(truth.shape[0]):
+            got = at[e][at[e] >= 0]
+            assert (at[e] >= 0).tolist() == sorted((at[e] >= 0).tolist(), reverse=True)
+            assert (np.diff(got) >= 0).all() and (got <= makespan[e]).all()
+            if same[e]:
+                kept = was[e] >= 0
+                assert (at[e][kept] == was[e][kept]).all()
+        own = np.asarray(after.metrics.first_scan).sum(1) + np.asarray(after.metrics.new_own).sum(1)
+        cells = known.sum(axis=(1, 2))
+        assert (own == cells).all() if k == 1 else (own >= cells).all()
 
 
 def test_batched_step_equals_single_steps():

@@ -50,11 +50,22 @@ def test_run_writes_results_figures_and_renders(small_run):
             assert np.isfinite(res["metrics"][metric]["mean"]), metric
     assert systems["greedy-1"]["metrics"]["time_vs_greedy_1"]["mean"] == 1.0
     assert sorted(payload["k_sweep"]["15"]) == ["1", "2"]
-    for name in ("fig4a_reward.png", "fig4b_time.png", "fig4c_agents.png"):
+    for name in ("fig4a_reward.png", "fig4b_time.png", "fig4c_agents.png", "coverage_makespan.png"):
         assert Image.open(out / name).format == "PNG"
     rows = (out / "results.csv").read_text().splitlines()
     assert rows[0] == "size,system,agents,metric,mean,ci95"
-    assert len(rows) == 1 + 8 * (len(evaluation.METRICS) + 2)
+    levels = evaluation.coverage_levels(0.8)
+    assert levels == (0.5, 0.8)
+    assert len(rows) == 1 + 8 * (len(evaluation.METRICS) + 2 + len(levels))
+    for name, res in systems.items():  # the swarm metrics: one agent reveals every cell once
+        m = res["metrics"]
+        assert m["overlap"]["mean"] == pytest.approx(1.0), name
+        assert m["makespan_50"]["reached"] == m["makespan_80"]["reached"] == 1.0
+        assert m["makespan_50"]["mean"] <= m["makespan_80"]["mean"] <= m["makespan"]["mean"]
+        curve = res["coverage_curve"]
+        assert curve["levels"] == sorted(curve["levels"]) and 0.8 in curve["levels"]
+        assert np.all(np.diff(curve["makespan"]) >= 0)
+    assert payload["k_sweep"]["15"]["2"]["metrics"]["overlap"]["mean"] >= 1.0
     claims = (out / "claims.md").read_text()
     assert "MARS-1 / greedy-1 reward" in claims
     assert claims.startswith(

@@ -14,6 +14,7 @@ from functools import cache
 import numpy as np
 
 UNKNOWN, FREE, WALL = 0, 1, 2
+COVERAGE_STEPS = 20  # coverage levels 5%, 10%, ..., 100% (mars_jax.coverage.STEPS)
 
 
 # --------------------------------------------------------------------------- maze
@@ -325,6 +326,7 @@ class ReferenceSwarm:
         self.readings = (new_squares, step_cost, stop)
         self.pos = [(int(r), int(c)) for r, c in starts]
         self.maps = [lidar_scan(self.truth, p) for p in self.pos]
+        first_scan = [int((m != UNKNOWN).sum()) for m in self.maps]
         self.visited: list[list] = [[] for _ in range(self.k)]
         self.last_new = [0] * self.k
         self.rendezvous()
@@ -343,6 +345,19 @@ class ReferenceSwarm:
                 "new_own",
             )
         }
+        self.metrics["first_scan"] = first_scan
+        self.metrics["coverage_makespan"] = [-1] * COVERAGE_STEPS
+        self.reach_levels()
+
+    def reach_levels(self):
+        """Every coverage level (k / COVERAGE_STEPS of the FREE cells) the swarm map reaches for
+        the first time gets the makespan now."""
+        free = self.truth == FREE
+        known, total = int((free & (self.swarm != UNKNOWN)).sum()), int(free.sum())
+        at = self.metrics["coverage_makespan"]
+        for level in range(COVERAGE_STEPS):
+            if at[level] < 0 and known * COVERAGE_STEPS >= (level + 1) * total:
+                at[level] = max(self.metrics["steps"])
 
     def coverage(self) -> float:
         free = self.truth == FREE
@@ -421,6 +436,7 @@ class ReferenceSwarm:
         self.metrics["new_squares"][i] += new
         self.metrics["new_own"][i] += self.new_own
         self.metrics["decisions"][i] += 1
+        self.reach_levels()
         return reward
 
     def play_round(self, actions):
