@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import difflib
 import json
 import os
 import shutil
@@ -28,7 +29,7 @@ from pathlib import Path
 
 from mars_jax import cli
 from mars_jax.cli import EXIT_INTERRUPTED, Parser, UsageError, fail
-from mars_jax.readings import READING_HELP, READINGS, SPEC_READINGS
+from mars_jax.readings import READING_HELP, READINGS, SHARING, SHARING_HELP, SPEC_READINGS
 
 # The paper's claims (SPEC, Evaluation): (label, numerator, denominator, metric, claim).
 CLAIMS = [
@@ -60,6 +61,14 @@ def build_parser() -> Parser:
         kind = {"type": float} if name == "comm_range" else {"choices": READINGS[name]}
         flag = "--" + name.replace("_", "-")
         readings.add_argument(flag, default=SPEC_READINGS[name], help=help_text, **kind)
+    coord = p.add_argument_group("coord-greedy-k (the coordinated baseline; docs/evaluation.md)")
+    coord.add_argument(
+        "--sharing", default="intents", help=f"its sharing, one of {', '.join(SHARING)}: {SHARING_HELP}"
+    )
+    coord.add_argument(
+        "--coord-weight", type=float, default=1.0, help="its repulsion's weight (steps per cell)"
+    )
+    coord.add_argument("--coord-radius", type=float, default=10.0, help="its repulsion's radius (cells)")
     p.add_argument("--max-rounds", type=int, default=None, help="round limit per maze (default 40 * size)")
     p.add_argument("--seed", type=int, default=0, help="mazes and starts (per size: fold_in(seed, size))")
     p.add_argument(
@@ -107,6 +116,13 @@ def check_args(args: argparse.Namespace) -> dict:
         raise UsageError(f"--coverage must be in (0, 1], got {args.coverage}")
     if not args.comm_range >= 0.0:  # also rejects nan
         raise UsageError(f"--comm-range must be at least 0 (or inf), got {args.comm_range}")
+    if args.sharing not in SHARING:
+        close = difflib.get_close_matches(args.sharing, SHARING, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise UsageError(f"--sharing must be one of {', '.join(SHARING)}, got {args.sharing!r}{hint}")
+    if not (args.coord_weight >= 0.0 and args.coord_radius >= 0.0):
+        got = f"{args.coord_weight}, {args.coord_radius}"
+        raise UsageError(f"--coord-weight and --coord-radius must be at least 0, got {got}")
     if args.time_repeats < 1:
         raise UsageError(f"--time-repeats must be at least 1, got {args.time_repeats}")
     if args.max_rounds is not None and args.max_rounds < 1:
@@ -164,7 +180,12 @@ def load_checkpoint(path: str):
 
 
 def plan(
-    sizes: list[int], k: int, sweep: list[int], baselines: bool = True, oracle: int | None = None
+    sizes: list[int],
+    k: int,
+    sweep: list[int],
+    baselines: bool = True,
+    oracle: int | None = None,
+    coord: object = None,
 ) -> list[tuple[int, object]]:
     """(size, ``evaluation.System``) in the order they run: at each size the four systems, the
     single-agent policy baselines (unless ``baselines`` is False), ``oracle-1`` (with a
@@ -172,7 +193,7 @@ def plan(
     (``evaluation.systems``)."""
     from mars_jax.evaluation import systems
 
-    return [(size, system) for size in sizes for system in systems(k, baselines, tuple(sweep), oracle)]
+    return [(size, system) for size in sizes for system in systems(k, baselines, tuple(sweep), oracle, coord)]
 
 
 @dataclasses.dataclass
@@ -304,7 +325,12 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
         from mars_jax import sharding
 
         run.mesh = sharding.make_mesh(checked["devices"])
-    tasks = plan(checked["sizes"], args.agents, checked["sweep"], not args.no_baselines, checked["oracle"])
+    from mars_jax.evaluation import Coordination
+
+    coord = Coordination(args.sharing, args.coord_weight, args.coord_radius)
+    tasks = plan(
+        checked["sizes"], args.agents, checked["sweep"], not args.no_baselines, checked["oracle"], coord
+    )
     bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress)
     start = time.perf_counter()
     payload = run.payload

@@ -14,7 +14,19 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mars_jax import batching, coverage, lidar, maps, maze, moves, observations, planners, rewards, spaces
+from mars_jax import (
+    batching,
+    coverage,
+    lidar,
+    maps,
+    maze,
+    moves,
+    observations,
+    planners,
+    rewards,
+    spaces,
+    teammates,
+)
 from mars_jax.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics, StepInfo, SwarmInfo
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
@@ -52,6 +64,8 @@ def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentSta
         visited=jnp.zeros((k, cfg.loop_memory, 2), jnp.int32),
         num_visited=jnp.zeros(k, jnp.int32),
         last_new=jnp.zeros(k, jnp.int32),
+        mates=jnp.zeros((k, k, 2), jnp.int32),  # set by new_maze (``teammates.initial``)
+        mates_round=jnp.full((k, k), -1, jnp.int32),
         scanned=jax.vmap(lambda p: jnp.zeros(truth.shape, jnp.uint8).at[p[0], p[1]].set(1))(starts),
     )
 
@@ -109,6 +123,12 @@ class _Base:
         agents = init_agents(truth, starts, self.cfg)
         first_scan = jnp.sum(agents.map != maps.UNKNOWN, axis=(1, 2), dtype=jnp.int32)
         agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
+        if k > 1:
+            near = moves.in_range(agents.pos, params.comm_range)
+            mates, mates_round = teammates.initial(agents.pos, near, self.cfg.sharing)
+            agents = agents.replace(mates=mates, mates_round=mates_round)
+        else:
+            agents = agents.replace(mates=agents.pos[:, None, :], mates_round=jnp.zeros((1, 1), jnp.int32))
         swarm_map = jnp.max(agents.map, axis=0)
         free = truth == maps.FREE
         free_total = jnp.sum(free, dtype=jnp.int32)
@@ -278,6 +298,12 @@ class SwarmEnv(_Base):
         agents = agents.replace(
             map=moves.rendezvous(moved.agent_map, agents.pos, params.comm_range), scanned=moved.scanned
         )
+        if cfg.num_agents > 1:
+            near = moves.in_range(agents.pos, params.comm_range) if cfg.sharing == "intents" else None
+            mates, mates_round = teammates.update(
+                agents.mates, agents.mates_round, agents.pos, near, state.round, cfg.sharing
+            )
+            agents = agents.replace(mates=mates, mates_round=mates_round)
         one = acts.astype(jnp.int32)
         free_known = state.free_known + moved.new_free
         reached = coverage.reached(m.coverage_makespan, free_known, state.free_total, walked.max())

@@ -106,6 +106,25 @@ def _untrained(env, config, net_params, params) -> policies.Policy:
     return policies.trained(config, untrained_params(config), env)
 
 
+@dataclasses.dataclass(frozen=True)
+class Coordination:
+    """coord-greedy-k's settings: what teammates tell each other (``EnvConfig.sharing``) and the
+    repulsion's ``weight`` and ``radius`` (``policies.coordinated``; tuned on training mazes by
+    ``benchmarks/coordination.py``, docs/evaluation.md)."""
+
+    sharing: str = "intents"  # benchmarks/coordination.py's pick on training mazes (k = 5, 50x50)
+    weight: float = 1.0
+    radius: float = 10.0
+
+
+def _coordinated(coord: Coordination) -> PolicyMaker:
+    return lambda env, config, net_params, params: policies.coordinated(env, coord.weight, coord.radius)
+
+
+def _sharing(k: int, sharing: str) -> Callable[[Any, int, dict | None], SwarmEnv]:
+    return lambda config, size, readings: swarm_env(config, size, k, {**(readings or {}), "sharing": sharing})
+
+
 def _oracle(horizon: int) -> PolicyMaker:
     return lambda env, config, net_params, params: teacher.oracle(env, params, horizon)
 
@@ -120,19 +139,27 @@ _BASELINE_POLICIES = {
 
 
 def systems(
-    k: int = 5, baselines: bool = True, sweep: tuple[int, ...] = (), oracle: int | None = None
+    k: int = 5,
+    baselines: bool = True,
+    sweep: tuple[int, ...] = (),
+    oracle: int | None = None,
+    coord: Coordination | None = None,
 ) -> list[System]:
     """The comparison's systems in the order they run: the paper's four (greedy-1, rl-1,
-    greedy-k, MARS-k), the ``BASELINES`` (unless ``baselines`` is False), ``oracle-1`` (the
-    privileged teacher with a look-ahead of ``oracle`` greedy rounds, ``teacher.FULL`` to the
-    end; not run when None), then MARS with each other k of the ``sweep`` (k = 1 is rl-1,
-    k = ``k`` MARS-k: not run twice)."""
+    greedy-k, MARS-k), coord-greedy-k (``coord``, ``Coordination()`` by default; in its own
+    sharing option, the others in SPEC's), the ``BASELINES`` (unless ``baselines`` is False),
+    ``oracle-1`` (the privileged teacher with a look-ahead of ``oracle`` greedy rounds,
+    ``teacher.FULL`` to the end; not run when None), then MARS with each other k of the
+    ``sweep`` (k = 1 is rl-1, k = ``k`` MARS-k: not run twice)."""
     out = [
         System("greedy-1", "greedy-1", 1, _agents(1), _greedy),
         System("rl-1", "rl-1", 1, _agents(1), _trained, mars=True),
         System("greedy-k", f"greedy-{k}", k, _agents(k), _greedy),
         System("MARS-k", f"MARS-{k}", k, _agents(k), _trained, mars=True),
     ]
+    coord = coord or Coordination()
+    coord_env = _sharing(k, coord.sharing)
+    out.append(System("coord-greedy-k", f"coord-greedy-{k}", k, coord_env, _coordinated(coord)))
     if baselines:
         baseline_env = lambda config, size, readings: swarm_env(config, size, 1)  # noqa: E731
         out += [System(name, name, 1, baseline_env, make) for name, make in _BASELINE_POLICIES.items()]

@@ -6,6 +6,8 @@ train-mode checks of a trained network.
   Q-values, among the frontier clusters when ``masked``); with ``SwarmEnv`` the fallbacks of
   Algorithm 1 apply (rl-1, MARS-k). ``trained(config, params, env)`` builds it from a run's
   ``DQNConfig``.
+- ``coordinated(env, weight, radius)``: coord-greedy-k, the nearest frontier cluster with a
+  utility discount near the teammates the agent knows of (Burgard et al. 2005's idea).
 - Baselines: ``own_cluster(env)`` (always the agent's own cluster, 12 of the 5x5 grid),
   ``random_feasible(env)`` (a uniform choice among each agent's feasible clusters).
 
@@ -32,6 +34,7 @@ Policy = Callable[[jax.Array, EnvState], jax.Array]
 __all__ = [
     "Policy",
     "greedy_policy",
+    "coordinated",
     "masked_argmax",
     "own_cluster",
     "q_argmax",
@@ -78,6 +81,33 @@ def trained(config: Any, params: Any, env: SwarmEnv) -> Policy:
     if env.cfg.observation != config.observation:
         raise ValueError(f"the env observes {env.cfg.observation!r}, the model {config.observation!r}")
     return q_argmax(config.network(), params, env, config.action_mask)
+
+
+def repulsion(goal: jax.Array, mates: jax.Array, known: jax.Array, radius: float) -> jax.Array:
+    """float32[A]: sum over the teammates the agent knows of (``mates`` int32[k, 2] where it
+    knows them to stand, ``known`` bool[k], itself excluded by the caller) of
+    ``max(0, radius - |goal - teammate|)`` (Euclidean) for each cluster's goal ``goal`` int32[A, 2]."""
+    delta = (goal[:, None, :] - mates[None, :, :]).astype(jnp.float32)
+    dist = jnp.sqrt(jnp.sum(delta * delta, axis=-1))  # [A, k]
+    return jnp.sum(jnp.where(known[None, :], jnp.maximum(0.0, radius - dist), 0.0), axis=-1)
+
+
+def coordinated(env: SwarmEnv, weight: float = 1.0, radius: float = 10.0) -> Policy:
+    """coord-greedy-k: each agent takes the frontier cluster of least ``goal_dist + weight *
+    repulsion``, the repulsion from the teammates in its table (``AgentState.mates``, what
+    ``EnvConfig.sharing`` told it; ``repulsion``); ``GREEDY`` at a dead end. With no teammate
+    known (SPEC's sharing, or one agent) it is the nearest frontier cluster."""
+
+    def policy(obs: jax.Array, state: EnvState) -> jax.Array:
+        plan = state.plan if state.plan is not None else env.local_plans(state)
+        agents = state.agents
+        k = agents.pos.shape[0]
+        known = (agents.mates_round >= 0) & ~jnp.eye(k, dtype=bool)  # [k, k]: teammates told of
+        push = jax.vmap(repulsion, in_axes=(0, 0, 0, None))(plan.goal, agents.mates, known, radius)
+        score = jnp.where(plan.frontier, plan.goal_dist.astype(jnp.float32) + weight * push, jnp.inf)
+        return masked_argmax(-score, plan.frontier, GREEDY)
+
+    return policy
 
 
 def own_cluster(env: SwarmEnv) -> Policy:

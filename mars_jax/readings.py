@@ -8,6 +8,12 @@ from __future__ import annotations
 
 # Each reading's choices; the first is SPEC's.
 READINGS = {"new_squares": ("swarm", "own"), "step_cost": ("total", "makespan"), "stop": ("swarm", "own")}
+# What teammates tell each other (``EnvConfig.sharing``, ``mars_jax.teammates``); the first is SPEC's.
+SHARING = ("maps", "intents", "radio")
+SHARING_HELP = (
+    "what teammates tell each other: maps at rendez-vous (SPEC), maps and positions at rendez-vous "
+    "(intents), or maps at rendez-vous and positions broadcast every turn at any range (radio)"
+)
 COMM_RANGE = 10.0  # SPEC's rendez-vous range (cells)
 SPEC_READINGS = {**{name: choices[0] for name, choices in READINGS.items()}, "comm_range": COMM_RANGE}
 # What each reading means (eval.py's help); what a move earns in each: rewards.py.

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from typing import Any, NamedTuple
 
 import chex
@@ -10,7 +11,7 @@ import jax
 from flax import struct
 
 from mars_jax import kinds, lidar, maps, maze, paths
-from mars_jax.readings import COMM_RANGE, READINGS
+from mars_jax.readings import COMM_RANGE, READINGS, SHARING
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +39,8 @@ class EnvConfig:
     stops when its own G_i does and the maze ends when all have (``"own"``). The first two change
     only what a move earns, not what the agents do (the loop check keeps counting new squares
     in U), so one rollout gives every reward reading (``Metrics.new_squares``, ``new_own``).
+    sharing: what teammates tell each other besides maps (``readings.SHARING``: ``"maps"``, SPEC's;
+    ``"intents"``; ``"radio"``; ``mars_jax.teammates``).
     """
 
     size: int = 50
@@ -58,6 +61,7 @@ class EnvConfig:
     new_squares: str = "swarm"
     step_cost: str = "total"
     stop: str = "swarm"
+    sharing: str = "maps"
 
     def __post_init__(self):
         maze.lattice(self.size, self.width, self.thickness)  # raises ValueError naming the problem
@@ -88,6 +92,10 @@ class EnvConfig:
             )
             for name, choices in READINGS.items()
         ]
+        if self.sharing not in SHARING:
+            close = difflib.get_close_matches(str(self.sharing), SHARING, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            checks.append((False, f"sharing must be one of {', '.join(SHARING)}, got {self.sharing!r}{hint}"))
         for ok, message in checks:
             if not ok:
                 raise ValueError(message)
@@ -155,6 +163,10 @@ class AgentState:
     visited: chex.Array  # int32[M, 2] positions since the last move that found new squares
     num_visited: chex.Array  # int32 positions appended since then (ring buffer of M slots)
     last_new: chex.Array  # int32 new squares found by the last move
+    # Where it knows each teammate to stand (itself included) and the round it was known (-1:
+    # never): ``mars_jax.teammates``, kept under ``EnvConfig.sharing``.
+    mates: chex.Array  # int32[k, 2]
+    mates_round: chex.Array  # int32[k]
     # uint8[L, L] 1 where this agent has scanned from (a rescan finds nothing); uint8, not bool:
     # XLA on CPU copied the batch's bool maps about 10x slower than bytes (docs/benchmarks.md,
     # environment throughput).

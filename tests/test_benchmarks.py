@@ -291,3 +291,39 @@ def test_teacher_probe_refuses_bad_input(tmp_path):
         (["--model", str(tmp_path / "none")], "is not a model directory"),
     ]
     _refuses(teacher_probe.main, cases, tmp_path)
+
+
+def test_coordination_sweep_rows_and_bad_input(tmp_path):
+    """A one-setting sweep: greedy-k's row is the base (ratios 1), the coordinated row's ratios
+    are its metrics over greedy's, and the pick is the one setting."""
+    from benchmarks import coordination
+
+    out = tmp_path / "coordination.json"
+    argv = [
+        "--size",
+        "15",
+        "--agents",
+        "2",
+        "--mazes",
+        "2",
+        "--sharing",
+        "radio",
+        "--weights",
+        "1",
+        "--radii",
+        "5",
+    ]
+    assert coordination.main([*argv, "--out", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    greedy, coord = payload["rows"]
+    assert greedy["system"] == "greedy-2" and greedy["steps_vs_greedy"] == 1.0
+    assert coord["sharing"] == "radio" and coord["weight"] == 1.0 and coord["radius"] == 5.0
+    assert coord["steps_vs_greedy"] == coord["steps"] / greedy["steps"]
+    assert payload["pick"] == coord
+    cases = [
+        (["--sharing", "telepathy"], "--sharing takes maps, intents, radio"),
+        (["--weights", "-1"], "--weights takes numbers of at least 0"),
+        (["--agents", "1"], "--agents and --mazes 2"),
+        (["--model", str(tmp_path / "none")], "is not a model directory"),
+    ]
+    _refuses(coordination.main, cases, tmp_path)

@@ -44,7 +44,8 @@ def test_run_writes_results_figures_and_renders(small_run):
     assert payload["complete"] and list(payload["results"]) == ["15"]
     assert payload["args"]["time_repeats"] == 2
     systems = payload["results"]["15"]
-    assert list(systems) == ["greedy-1", "rl-1", "greedy-k", "MARS-k", *evaluation.BASELINES, "oracle-1"]
+    paper = ["greedy-1", "rl-1", "greedy-k", "MARS-k"]
+    assert list(systems) == [*paper, "coord-greedy-k", *evaluation.BASELINES, "oracle-1"]
     for res in systems.values():
         for metric in (*evaluation.METRICS, "time_per_maze_s", "time_vs_greedy_1"):
             assert np.isfinite(res["metrics"][metric]["mean"]), metric
@@ -56,7 +57,7 @@ def test_run_writes_results_figures_and_renders(small_run):
     assert rows[0] == "size,system,agents,metric,mean,ci95"
     levels = evaluation.coverage_levels(0.8)
     assert levels == (0.5, 0.8)
-    assert len(rows) == 1 + 8 * (len(evaluation.METRICS) + 2 + len(levels))
+    assert len(rows) == 1 + len(systems) * (len(evaluation.METRICS) + 2 + len(levels))
     for name, res in systems.items():  # the swarm metrics: one agent reveals every cell once
         m = res["metrics"]
         assert m["overlap"]["mean"] == pytest.approx(1.0), name
@@ -218,6 +219,11 @@ CASES = {
     "negative range": (["--comm-range", "-1"], "--comm-range must be at least 0"),
     "nan range": (["--comm-range", "nan"], "--comm-range must be at least 0"),
     "unknown reading": (["--stop", "everyone"], "argument --stop: invalid choice: 'everyone'"),
+    "unknown sharing": (
+        ["--sharing", "radios"],
+        "--sharing must be one of maps, intents, radio, got 'radios' (did you mean 'radio'?)",
+    ),
+    "negative weight": (["--coord-weight", "-1"], "--coord-weight and --coord-radius must be at least 0"),
     "too many renders": (["--episodes", "4", "--render", "5"], "--render must be between 0 and --episodes"),
     "unknown flag": (["--agentz", "3"], "unrecognized arguments: --agentz"),
     "not an int": (["--episodes", "many"], "invalid int value"),
@@ -277,6 +283,7 @@ def test_systems_evaluate_in_the_models_world():
         assert (env.cfg.width, env.cfg.thickness, env.cfg.observation) == (2, 1, "features")
         assert env.cfg.num_agents == system.agents and not env.cfg.train
         assert env.cfg.stop == ("swarm" if system.name in evaluation.BASELINES else "own")
+        assert env.cfg.sharing == ("intents" if system.name == "coord-greedy-k" else "maps")
     truth = np.asarray(rollout.new_mazes(env, jax.random.key(1), 4, params).truth)
     free = truth == maps.FREE
     # 2-wide corridors: every FREE cell lies in a 2x2 block of FREE cells.

@@ -14,8 +14,12 @@ OTHER_READINGS = dict(new_squares="own", step_cost="makespan", stop="own")
 
 @pytest.mark.parametrize(
     "size,k,loops,readings",
-    [(101, 1, 0.0, {}), (31, 5, 0.2, {}), (31, 3, 0.2, {**OTHER_READINGS, "comm_range": 4.0})],
-    ids=["101-k1", "31-k5", "31-k3-other-readings"],
+    [
+        (101, 1, 0.0, {}),
+        (31, 5, 0.2, {"sharing": "intents"}),  # SPEC's rules; sharing changes no move, only the tables
+        (31, 3, 0.2, {**OTHER_READINGS, "comm_range": 4.0, "sharing": "radio"}),
+    ],
+    ids=["101-k1", "31-k5-intents", "31-k3-other-readings-radio"],
 )
 def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
     readings = dict(readings)
@@ -43,6 +47,9 @@ def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
             np.testing.assert_array_equal(np.asarray(state.swarm_map), ref.swarm)
             np.testing.assert_array_equal(np.asarray(rewards), np.array(ref_rewards, np.float32))
             assert (bool(terminated), bool(truncated)) == (ref_term, ref_trunc)
+            if k > 1:  # the teammate tables (mars_jax.teammates) under the case's sharing option
+                np.testing.assert_array_equal(np.asarray(state.agents.mates), ref.mates, err_msg=f"t={t}")
+                np.testing.assert_array_equal(np.asarray(state.agents.mates_round), ref.mates_round)
             for name, values in ref.metrics.items():
                 np.testing.assert_array_equal(
                     np.asarray(getattr(state.metrics, name)), np.array(values), err_msg=name

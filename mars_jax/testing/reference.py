@@ -312,6 +312,7 @@ class ReferenceSwarm:
         new_squares="swarm",
         step_cost="total",
         stop="swarm",
+        sharing="maps",
     ):
         self.truth = np.asarray(truth).copy()
         self.k = len(starts)
@@ -324,6 +325,7 @@ class ReferenceSwarm:
             max_rounds,
         )
         self.readings = (new_squares, step_cost, stop)
+        self.sharing = sharing
         self.pos = [(int(r), int(c)) for r, c in starts]
         self.maps = [lidar_scan(self.truth, p) for p in self.pos]
         first_scan = [int((m != UNKNOWN).sum()) for m in self.maps]
@@ -332,6 +334,9 @@ class ReferenceSwarm:
         self.rendezvous()
         self.swarm = np.max(np.stack(self.maps), axis=0)
         self.round = 0
+        self.mates = np.zeros((self.k, self.k, 2), int)  # agent i's row j: where it knows j to stand
+        self.mates_round = np.full((self.k, self.k), -1)  # ... and the round it was known (-1: never)
+        self.share()
         self.metrics = {
             name: [0] * self.k
             for name in (
@@ -358,6 +363,27 @@ class ReferenceSwarm:
         for level in range(COVERAGE_STEPS):
             if at[level] < 0 and known * COVERAGE_STEPS >= (level + 1) * total:
                 at[level] = max(self.metrics["steps"])
+
+    def share(self):
+        """After a turn: each agent knows where it stands; with ``"radio"`` every position is told
+        to everyone, with ``"intents"`` agents within range tell each other theirs and then take,
+        entry by entry, the freshest of the tables in range (the lowest agent index on ties)."""
+        pos = np.array(self.pos, float)
+        near = [
+            [np.sum((pos[i] - pos[j]) ** 2) <= self.comm_range**2 for j in range(self.k)]
+            for i in range(self.k)
+        ]
+        for i in range(self.k):
+            for j in range(self.k):
+                if i == j or self.sharing == "radio" or (self.sharing == "intents" and near[i][j]):
+                    self.mates[i, j] = self.pos[j]
+                    self.mates_round[i, j] = self.round
+        if self.sharing == "intents":
+            mates, rounds = self.mates.copy(), self.mates_round.copy()
+            for i in range(self.k):
+                for b in range(self.k):
+                    best = max((j for j in range(self.k) if near[i][j]), key=lambda j: (rounds[j, b], -j))
+                    self.mates[i, b], self.mates_round[i, b] = mates[best, b], rounds[best, b]
 
     def coverage(self) -> float:
         free = self.truth == FREE
@@ -440,7 +466,10 @@ class ReferenceSwarm:
         return reward
 
     def play_round(self, actions):
-        rewards = [self.turn(i, int(a)) for i, a in enumerate(actions)]
+        rewards = []
+        for i, a in enumerate(actions):
+            rewards.append(self.turn(i, int(a)))
+            self.share()
         self.round += 1
         terminated = self.ended()
         return rewards, terminated, (not terminated) and self.round >= self.max_rounds

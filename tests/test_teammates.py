@@ -1,0 +1,116 @@
+"""What teammates tell each other (mars_jax.teammates) and the coordinated baseline
+(policies.coordinated), by hand."""
+
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mars_jax import maps, policies, teammates
+from mars_jax.env import GREEDY, SwarmEnv
+from mars_jax.types import EnvConfig, LocalPlan
+
+L = 45
+
+
+def corridor():
+    truth = np.full((L, L), maps.WALL, np.int8)
+    truth[22, 1:44] = maps.FREE
+    return jnp.asarray(truth)
+
+
+@pytest.mark.parametrize(
+    "sharing,gap,told",
+    [("intents", 5, True), ("intents", 25, False), ("radio", 25, True), ("maps", 5, False)],
+    ids=["intents-meet", "intents-apart", "radio-apart", "maps-meet"],
+)
+def test_two_agents_tables_at_the_start(sharing, gap, told):
+    """Two agents in the corridor ``gap`` cells apart (rendez-vous range 10): with ``intents``
+    they tell each other where they stand when in range and not otherwise, the radio tells them
+    at any range, SPEC's ``maps`` never; each always knows itself (round 0)."""
+    env = SwarmEnv(size=L, num_agents=2, sharing=sharing)
+    starts = jnp.array([[22, 5], [22, 5 + gap]], jnp.int32)
+    state = env.new_maze(jax.random.key(0), env.default_params, corridor(), starts)
+    mates, rounds = np.asarray(state.agents.mates), np.asarray(state.agents.mates_round)
+    for i in range(2):
+        assert rounds[i, i] == 0 and tuple(mates[i, i]) == tuple(np.asarray(starts[i]))
+        other = 1 - i
+        assert (rounds[i, other] == 0) == told
+        if told:
+            assert tuple(mates[i, other]) == tuple(np.asarray(starts[other]))
+
+
+def test_a_meeting_passes_on_the_tables_and_a_pair_out_of_range_learns_nothing():
+    """Three agents: 0 knew 2 at (1, 1) in round 3; in round 7, 0 and 1 meet (2 is out of range):
+    both learn each other's position now and 1 learns 0's entry about 2, with its round; 2
+    learns nothing but itself."""
+    mates = jnp.zeros((3, 3, 2), jnp.int32).at[0, 2].set(jnp.array([1, 1]))
+    rounds = jnp.full((3, 3), -1, jnp.int32).at[0, 2].set(3)
+    pos = jnp.array([[10, 10], [10, 14], [40, 40]], jnp.int32)
+    near = jnp.array([[1, 1, 0], [1, 1, 0], [0, 0, 1]], bool)
+    mates, rounds = teammates.update(mates, rounds, pos, near, jnp.int32(7), "intents")
+    mates, rounds = np.asarray(mates), np.asarray(rounds)
+    np.testing.assert_array_equal(rounds, [[7, 7, 3], [7, 7, 3], [-1, -1, 7]])
+    assert tuple(mates[1, 0]) == (10, 10) and tuple(mates[0, 1]) == (10, 14)
+    assert tuple(mates[1, 2]) == (1, 1)  # passed on from 0's table
+    assert tuple(mates[2, 2]) == (40, 40)
+    radio = np.asarray(
+        teammates.update(jnp.zeros((3, 3, 2), jnp.int32), jnp.full((3, 3), -1), pos, near, 9, "radio")[1]
+    )
+    assert (radio == 9).all()
+
+
+def _plan(frontier, goal_dist, goals):
+    a = 25
+    f = np.zeros(a, bool)
+    d = np.full(a, -1, np.int32)
+    g = np.zeros((a, 2), np.int32)
+    if frontier:
+        f[frontier], d[frontier], g[frontier] = True, goal_dist, goals
+    first = frontier[0] if frontier else 0
+    return LocalPlan(
+        feasible=jnp.asarray(f)[None],
+        frontier=jnp.asarray(f)[None],
+        goal=jnp.asarray(g)[None],
+        goal_dist=jnp.asarray(d)[None],
+        dead_end=jnp.asarray([not f.any()]),
+        greedy_goal=jnp.asarray(g[first])[None],
+        greedy_action=jnp.asarray([first], jnp.int32),
+        field=jnp.zeros((1, 1, 1), jnp.int16),
+        origin=jnp.zeros((1, 2), jnp.int32),
+    )
+
+
+def test_coordinated_choice_on_a_hand_made_plan():
+    """Agent 0 at (20, 20) has frontier clusters 11 (goal (20, 10), 10 steps) and 13 (goal
+    (20, 32), 12 steps). Teammate 1 stands at (20, 7): 3 cells from goal 11, so with weight 1 and
+    radius 10 cluster 11 scores 10 + 7 = 17 against 12 + 0: the agent leaves that side to its
+    teammate. Not told of the teammate, or with weight 0, it takes the nearest (11); at a dead
+    end, GREEDY."""
+    env = SwarmEnv(size=L, num_agents=2)
+    plan = _plan([11, 13], [10, 12], [[20, 10], [20, 32]])
+    plan = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), plan)  # agent 1's: the same
+    pos = jnp.array([[20, 20], [20, 7]], jnp.int32)
+
+    def state(known: bool):
+        rounds = jnp.array([[0, 0 if known else -1], [0, 0]], jnp.int32)
+        agents = SimpleNamespace(pos=pos, mates=jnp.stack([pos, pos]), mates_round=rounds)
+        return SimpleNamespace(plan=plan, agents=agents)
+
+    act = lambda w, s: np.asarray(policies.coordinated(env, w, 10.0)(None, s))  # noqa: E731
+    assert act(1.0, state(True))[0] == 13
+    assert act(1.0, state(False))[0] == 11 and act(0.0, state(True))[0] == 11
+    push = policies.repulsion(plan.goal[0], pos, jnp.array([False, True]), 10.0)
+    assert float(push[11]) == pytest.approx(7.0) and float(push[13]) == 0.0
+    dead = SimpleNamespace(
+        plan=jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), _plan([], [], [])),
+        agents=state(True).agents,
+    )
+    assert (act(1.0, dead) == GREEDY).all()
+
+
+def test_unknown_sharing_names_the_closest():
+    with pytest.raises(ValueError, match="did you mean 'radio'"):
+        EnvConfig(sharing="radoi")
