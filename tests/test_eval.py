@@ -16,7 +16,7 @@ import pytest
 from PIL import Image
 
 import eval as eval_cli
-from mars_jax import cli, evaluation, maps, rewards, rollout
+from mars_jax import cli, coverage, evaluation, maps, rewards, rollout
 from mars_jax.env import SwarmEnv
 from mars_jax.testing import reference
 from mars_jax.types import EnvParams
@@ -188,7 +188,8 @@ def test_interrupt_keeps_the_finished_systems(tmp_path, monkeypatch, capsys):
             raise KeyboardInterrupt
         n = episodes
         metrics = {m: np.arange(n, dtype=np.float32) + len(calls) for m in evaluation.METRICS}
-        return {**metrics, "terminated": np.ones(n, bool)}, 0.5
+        levels = np.tile(np.arange(coverage.STEPS, dtype=np.int32), (n, 1))  # the makespan at each level
+        return {**metrics, "coverage_makespan": levels, "terminated": np.ones(n, bool)}, 0.5
 
     monkeypatch.setattr(evaluation, "timed_rollout", fake)
     out = tmp_path / "out"
