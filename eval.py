@@ -120,9 +120,9 @@ def check_args(args: argparse.Namespace) -> dict:
         close = difflib.get_close_matches(args.sharing, SHARING, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise UsageError(f"--sharing must be one of {', '.join(SHARING)}, got {args.sharing!r}{hint}")
-    if not (args.coord_weight >= 0.0 and args.coord_radius >= 0.0):
+    if not (0.0 <= args.coord_weight < float("inf") and 0.0 <= args.coord_radius < float("inf")):
         got = f"{args.coord_weight}, {args.coord_radius}"
-        raise UsageError(f"--coord-weight and --coord-radius must be at least 0, got {got}")
+        raise UsageError(f"--coord-weight and --coord-radius must be finite and at least 0, got {got}")
     if args.time_repeats < 1:
         raise UsageError(f"--time-repeats must be at least 1, got {args.time_repeats}")
     if args.max_rounds is not None and args.max_rounds < 1:

@@ -33,8 +33,8 @@ def floats(text: str, flag: str) -> list[float]:
         values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         values = []
-    if not values or any(not v >= 0 for v in values):
-        raise SystemExit(f"coordination.py: error: {flag} takes numbers of at least 0, got {text!r}")
+    if not values or any(not 0 <= v < float("inf") for v in values):
+        raise SystemExit(f"coordination.py: error: {flag} takes finite numbers of at least 0, got {text!r}")
     return values
 
 

@@ -65,7 +65,7 @@ def init_agents(truth: jax.Array, starts: jax.Array, cfg: EnvConfig) -> AgentSta
         num_visited=jnp.zeros(k, jnp.int32),
         last_new=jnp.zeros(k, jnp.int32),
         mates=jnp.zeros((k, k, 2), jnp.int32),  # set by new_maze (``teammates.initial``)
-        mates_round=jnp.full((k, k), -1, jnp.int32),
+        mates_turn=jnp.full((k, k), -1, jnp.int32),
         scanned=jax.vmap(lambda p: jnp.zeros(truth.shape, jnp.uint8).at[p[0], p[1]].set(1))(starts),
     )
 
@@ -125,10 +125,10 @@ class _Base:
         agents = agents.replace(map=moves.rendezvous(agents.map, agents.pos, params.comm_range))
         if k > 1:
             near = moves.in_range(agents.pos, params.comm_range)
-            mates, mates_round = teammates.initial(agents.pos, near, self.cfg.sharing)
-            agents = agents.replace(mates=mates, mates_round=mates_round)
+            mates, mates_turn = teammates.initial(agents.pos, near, self.cfg.sharing)
+            agents = agents.replace(mates=mates, mates_turn=mates_turn)
         else:
-            agents = agents.replace(mates=agents.pos[:, None, :], mates_round=jnp.zeros((1, 1), jnp.int32))
+            agents = agents.replace(mates=agents.pos[:, None, :], mates_turn=jnp.zeros((1, 1), jnp.int32))
         swarm_map = jnp.max(agents.map, axis=0)
         free = truth == maps.FREE
         free_total = jnp.sum(free, dtype=jnp.int32)
@@ -300,10 +300,15 @@ class SwarmEnv(_Base):
         )
         if cfg.num_agents > 1:
             near = moves.in_range(agents.pos, params.comm_range) if cfg.sharing == "intents" else None
-            mates, mates_round = teammates.update(
-                agents.mates, agents.mates_round, agents.pos, near, state.round, cfg.sharing
+            mates, mates_turn = teammates.update(
+                agents.mates,
+                agents.mates_turn,
+                agents.pos,
+                near,
+                teammates.stamp(state.round, i, cfg.num_agents),
+                cfg.sharing,
             )
-            agents = agents.replace(mates=mates, mates_round=mates_round)
+            agents = agents.replace(mates=mates, mates_turn=mates_turn)
         one = acts.astype(jnp.int32)
         free_known = state.free_known + moved.new_free
         reached = coverage.reached(m.coverage_makespan, free_known, state.free_total, walked.max())
@@ -610,7 +615,11 @@ class ExplorationEnv(_Base):
         """The maze's counters after one transition (a move and any relocation; ``free_total``
         the maze's FREE cells)."""
         steps = m.steps + move.steps + reloc.steps
-        reached = coverage.reached(m.coverage_makespan, reloc.free_known, free_total, steps.max())
+        # Levels the move reached get the makespan after it; those the relocation reached, after that.
+        reached = coverage.reached(
+            m.coverage_makespan, move.free_known, free_total, (m.steps + move.steps).max()
+        )
+        reached = coverage.reached(reached, reloc.free_known, free_total, steps.max())
         return Metrics(
             reward=m.reward + move.reward + relocation,
             steps=steps,

@@ -102,7 +102,7 @@ def coordinated(env: SwarmEnv, weight: float = 1.0, radius: float = 10.0) -> Pol
         plan = state.plan if state.plan is not None else env.local_plans(state)
         agents = state.agents
         k = agents.pos.shape[0]
-        known = (agents.mates_round >= 0) & ~jnp.eye(k, dtype=bool)  # [k, k]: teammates told of
+        known = (agents.mates_turn >= 0) & ~jnp.eye(k, dtype=bool)  # [k, k]: teammates told of
         push = jax.vmap(repulsion, in_axes=(0, 0, 0, None))(plan.goal, agents.mates, known, radius)
         score = jnp.where(plan.frontier, plan.goal_dist.astype(jnp.float32) + weight * push, jnp.inf)
         return masked_argmax(-score, plan.frontier, GREEDY)

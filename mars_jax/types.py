@@ -163,10 +163,10 @@ class AgentState:
     visited: chex.Array  # int32[M, 2] positions since the last move that found new squares
     num_visited: chex.Array  # int32 positions appended since then (ring buffer of M slots)
     last_new: chex.Array  # int32 new squares found by the last move
-    # Where it knows each teammate to stand (itself included) and the round it was known (-1:
-    # never): ``mars_jax.teammates``, kept under ``EnvConfig.sharing``.
+    # Where it knows each teammate to stand (itself included) and the turn it was known
+    # (``teammates.stamp``; -1: never): ``mars_jax.teammates``, kept under ``EnvConfig.sharing``.
     mates: chex.Array  # int32[k, 2]
-    mates_round: chex.Array  # int32[k]
+    mates_turn: chex.Array  # int32[k]
     # uint8[L, L] 1 where this agent has scanned from (a rescan finds nothing); uint8, not bool:
     # XLA on CPU copied the batch's bool maps about 10x slower than bytes (docs/benchmarks.md,
     # environment throughput).

@@ -322,7 +322,7 @@ def test_coordination_sweep_rows_and_bad_input(tmp_path):
     assert payload["pick"] == coord
     cases = [
         (["--sharing", "telepathy"], "--sharing takes maps, intents, radio"),
-        (["--weights", "-1"], "--weights takes numbers of at least 0"),
+        (["--weights", "-1"], "--weights takes finite numbers of at least 0"),
         (["--agents", "1"], "--agents and --mazes 2"),
         (["--model", str(tmp_path / "none")], "is not a model directory"),
     ]

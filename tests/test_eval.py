@@ -224,7 +224,11 @@ CASES = {
         ["--sharing", "radios"],
         "--sharing must be one of maps, intents, radio, got 'radios' (did you mean 'radio'?)",
     ),
-    "negative weight": (["--coord-weight", "-1"], "--coord-weight and --coord-radius must be at least 0"),
+    "negative weight": (
+        ["--coord-weight", "-1"],
+        "--coord-weight and --coord-radius must be finite and at least 0",
+    ),
+    "infinite radius": (["--coord-radius", "inf"], "--coord-weight and --coord-radius must be finite"),
     "too many renders": (["--episodes", "4", "--render", "5"], "--render must be between 0 and --episodes"),
     "unknown flag": (["--agentz", "3"], "unrecognized arguments: --agentz"),
     "not an int": (["--episodes", "many"], "invalid int value"),

@@ -49,7 +49,7 @@ def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
             assert (bool(terminated), bool(truncated)) == (ref_term, ref_trunc)
             if k > 1:  # the teammate tables (mars_jax.teammates) under the case's sharing option
                 np.testing.assert_array_equal(np.asarray(state.agents.mates), ref.mates, err_msg=f"t={t}")
-                np.testing.assert_array_equal(np.asarray(state.agents.mates_round), ref.mates_round)
+                np.testing.assert_array_equal(np.asarray(state.agents.mates_turn), ref.mates_turn)
             for name, values in ref.metrics.items():
                 np.testing.assert_array_equal(
                     np.asarray(getattr(state.metrics, name)), np.array(values), err_msg=name

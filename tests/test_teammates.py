@@ -33,7 +33,7 @@ def test_two_agents_tables_at_the_start(sharing, gap, told):
     env = SwarmEnv(size=L, num_agents=2, sharing=sharing)
     starts = jnp.array([[22, 5], [22, 5 + gap]], jnp.int32)
     state = env.new_maze(jax.random.key(0), env.default_params, corridor(), starts)
-    mates, rounds = np.asarray(state.agents.mates), np.asarray(state.agents.mates_round)
+    mates, rounds = np.asarray(state.agents.mates), np.asarray(state.agents.mates_turn)
     for i in range(2):
         assert rounds[i, i] == 0 and tuple(mates[i, i]) == tuple(np.asarray(starts[i]))
         other = 1 - i
@@ -43,8 +43,8 @@ def test_two_agents_tables_at_the_start(sharing, gap, told):
 
 
 def test_a_meeting_passes_on_the_tables_and_a_pair_out_of_range_learns_nothing():
-    """Three agents: 0 knew 2 at (1, 1) in round 3; in round 7, 0 and 1 meet (2 is out of range):
-    both learn each other's position now and 1 learns 0's entry about 2, with its round; 2
+    """Three agents: 0 knew 2 at (1, 1) at turn 3; at turn 7, 0 and 1 meet (2 is out of range):
+    both learn each other's position now and 1 learns 0's entry about 2, with its turn; 2
     learns nothing but itself."""
     mates = jnp.zeros((3, 3, 2), jnp.int32).at[0, 2].set(jnp.array([1, 1]))
     rounds = jnp.full((3, 3), -1, jnp.int32).at[0, 2].set(3)
@@ -96,7 +96,7 @@ def test_coordinated_choice_on_a_hand_made_plan():
 
     def state(known: bool):
         rounds = jnp.array([[0, 0 if known else -1], [0, 0]], jnp.int32)
-        agents = SimpleNamespace(pos=pos, mates=jnp.stack([pos, pos]), mates_round=rounds)
+        agents = SimpleNamespace(pos=pos, mates=jnp.stack([pos, pos]), mates_turn=rounds)
         return SimpleNamespace(plan=plan, agents=agents)
 
     act = lambda w, s: np.asarray(policies.coordinated(env, w, 10.0)(None, s))  # noqa: E731
@@ -114,3 +114,23 @@ def test_coordinated_choice_on_a_hand_made_plan():
 def test_unknown_sharing_names_the_closest():
     with pytest.raises(ValueError, match="did you mean 'radio'"):
         EnvConfig(sharing="radoi")
+
+
+def test_tables_are_stamped_by_turn_so_a_merge_keeps_the_newest():
+    """Entries heard within one round are told apart (``teammates.stamp``): after round 0 of
+    three agents on the radio, every entry carries the last turn's stamp, 3. And a merge keeps
+    the newest entry: 0 heard of 2 at P at turn 1; at turn 3, 2 stands at Q next to 1 (who is
+    next to 0, not 2): 1 sees Q and 0 takes Q from 1, not its own older P."""
+    env = SwarmEnv(size=L, num_agents=3, sharing="radio")
+    starts = jnp.array([[22, 3], [22, 20], [22, 40]], jnp.int32)
+    state = env.new_maze(jax.random.key(0), env.default_params, corridor(), starts)
+    after, *_ = jax.jit(env.play_round)(state, jnp.full(3, GREEDY, jnp.int32), env.default_params)
+    np.testing.assert_array_equal(np.asarray(after.agents.mates_turn), np.full((3, 3), 3))
+    assert int(teammates.stamp(jnp.int32(2), jnp.int32(1), 3)) == 2 * 3 + 1 + 1
+    mates = jnp.zeros((3, 3, 2), jnp.int32).at[0, 2].set(jnp.array([10, 30]))  # P
+    turns = jnp.full((3, 3), -1, jnp.int32).at[0, 2].set(1)
+    pos = jnp.array([[10, 10], [10, 18], [10, 26]], jnp.int32)  # 2 now at Q = (10, 26)
+    near = jnp.array([[1, 1, 0], [1, 1, 1], [0, 1, 1]], bool)
+    mates, turns = teammates.update(mates, turns, pos, near, jnp.int32(3), "intents")
+    assert tuple(np.asarray(mates[1, 2])) == (10, 26) and tuple(np.asarray(mates[0, 2])) == (10, 26)
+    assert int(turns[0, 2]) == 3

@@ -335,8 +335,8 @@ class ReferenceSwarm:
         self.swarm = np.max(np.stack(self.maps), axis=0)
         self.round = 0
         self.mates = np.zeros((self.k, self.k, 2), int)  # agent i's row j: where it knows j to stand
-        self.mates_round = np.full((self.k, self.k), -1)  # ... and the round it was known (-1: never)
-        self.share()
+        self.mates_turn = np.full((self.k, self.k), -1)  # ... and the turn it was known (-1: never)
+        self.share(0)
         self.metrics = {
             name: [0] * self.k
             for name in (
@@ -364,7 +364,7 @@ class ReferenceSwarm:
             if at[level] < 0 and known * COVERAGE_STEPS >= (level + 1) * total:
                 at[level] = max(self.metrics["steps"])
 
-    def share(self):
+    def share(self, turn: int):
         """After a turn: each agent knows where it stands; with ``"radio"`` every position is told
         to everyone, with ``"intents"`` agents within range tell each other theirs and then take,
         entry by entry, the freshest of the tables in range (the lowest agent index on ties)."""
@@ -377,13 +377,13 @@ class ReferenceSwarm:
             for j in range(self.k):
                 if i == j or self.sharing == "radio" or (self.sharing == "intents" and near[i][j]):
                     self.mates[i, j] = self.pos[j]
-                    self.mates_round[i, j] = self.round
+                    self.mates_turn[i, j] = turn
         if self.sharing == "intents":
-            mates, rounds = self.mates.copy(), self.mates_round.copy()
+            mates, rounds = self.mates.copy(), self.mates_turn.copy()
             for i in range(self.k):
                 for b in range(self.k):
                     best = max((j for j in range(self.k) if near[i][j]), key=lambda j: (rounds[j, b], -j))
-                    self.mates[i, b], self.mates_round[i, b] = mates[best, b], rounds[best, b]
+                    self.mates[i, b], self.mates_turn[i, b] = mates[best, b], rounds[best, b]
 
     def coverage(self) -> float:
         free = self.truth == FREE
@@ -469,7 +469,7 @@ class ReferenceSwarm:
         rewards = []
         for i, a in enumerate(actions):
             rewards.append(self.turn(i, int(a)))
-            self.share()
+            self.share(self.round * self.k + i + 1)  # turns counted over the maze (0: its start)
         self.round += 1
         terminated = self.ended()
         return rewards, terminated, (not terminated) and self.round >= self.max_rounds
