@@ -153,7 +153,9 @@ def label_stats(d: dict) -> dict:
                 near = abs(a // 5 - g[i] // 5) <= 1 and abs(a % 5 - g[i] % 5) <= 1
                 rows.append((near, dist[i, a] - dist[i, g[i]], v[i, a] - vg[i]))
     r = np.asarray(rows, np.float64).reshape(-1, 3)
-    bound = 96.0  # EnvConfig.path_bound of the default world
+    from mars_jax.types import EnvConfig
+
+    bound = float(EnvConfig.path_bound)  # the features' distance scale in the default world
     twin = (r[:, 0] == 1) & (r[:, 1] * bound <= 2.5)
     return {
         "states": n,

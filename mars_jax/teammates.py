@@ -1,5 +1,5 @@
 """What teammates tell each other (issue 23): each agent's table of where every teammate was last
-known to stand, and when, kept under ``EnvConfig.sharing``:
+known to stand, and when, kept under ``EnvConfig.sharing`` (options: ``readings.SHARING``):
 
 - ``"maps"`` (SPEC, the paper's four systems): maps merge at rendez-vous, nothing else is told;
   an agent's table holds only itself (teammates stay unknown, turn -1).
@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-
-from mars_jax.readings import SHARING  # noqa: F401  (the options, JAX-free for the CLI)
 
 
 def stamp(round_: jax.Array, i: jax.Array, k: int) -> jax.Array:
