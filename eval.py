@@ -1,5 +1,9 @@
 """The paper's comparison (Fig. 4a-c): greedy-1, rl-1, greedy-k and MARS-k on the same mazes.
 
+MARS-k is the planner trained in the swarm (``--swarm-checkpoint``, in the sharing option it was
+trained with); MARS-k-alone is the paper's MARS, the single-agent planner (``--checkpoint``) in
+k agents; coord-greedy-k the coordinated rule with the same information as MARS-k.
+
     python eval.py --sizes 50,100,200                     # 32 mazes per size, k = 5, the shipped model
     python eval.py --sizes 50 --episodes 128 --k-sweep 1,2,3,5,8 --render 2 --out results/l50
     python eval.py --sizes 50 --step-cost makespan --new-squares own    # another reading of Eq. 1
@@ -51,7 +55,12 @@ def build_parser() -> Parser:
     p.add_argument("--episodes", type=int, default=32, help="mazes per size (every system sees the same)")
     p.add_argument("--agents", type=int, default=5, help="k of greedy-k and MARS-k")
     p.add_argument("--k-sweep", default="1,2,3,5,8", help="k values of MARS-k for Fig. 4c ('' for none)")
-    p.add_argument("--checkpoint", default="checkpoints/default", help="exported model directory")
+    p.add_argument(
+        "--checkpoint", default="checkpoints/default", help="the single-agent model (rl-1, MARS-k-alone)"
+    )
+    p.add_argument(
+        "--swarm-checkpoint", default="checkpoints/swarm", help="the model trained in the swarm (MARS-k)"
+    )
     p.add_argument("--coverage", type=float, default=0.8, help="fraction of FREE cells that ends a maze")
     readings = p.add_argument_group(
         "readings of the swarm's rules (SPEC's are the defaults; docs/evaluation.md, 'Readings of the swarm "
@@ -61,9 +70,14 @@ def build_parser() -> Parser:
         kind = {"type": float} if name == "comm_range" else {"choices": READINGS[name]}
         flag = "--" + name.replace("_", "-")
         readings.add_argument(flag, default=SPEC_READINGS[name], help=help_text, **kind)
-    coord = p.add_argument_group("coord-greedy-k (the coordinated baseline; docs/evaluation.md)")
+    coord = p.add_argument_group(
+        "MARS-k and coord-greedy-k, the coordinated systems (docs/evaluation.md; the others play SPEC's maps)"
+    )
     coord.add_argument(
-        "--sharing", default="intents", help=f"its sharing, one of {', '.join(SHARING)}: {SHARING_HELP}"
+        "--sharing",
+        default=None,
+        help=f"what teammates tell each other, one of {', '.join(SHARING)}: {SHARING_HELP} "
+        "(default: the swarm model's, which MARS-k must play in)",
     )
     coord.add_argument(
         "--coord-weight", type=float, default=1.0, help="its repulsion's weight (steps per cell)"
@@ -116,7 +130,7 @@ def check_args(args: argparse.Namespace) -> dict:
         raise UsageError(f"--coverage must be in (0, 1], got {args.coverage}")
     if not args.comm_range >= 0.0:  # also rejects nan
         raise UsageError(f"--comm-range must be at least 0 (or inf), got {args.comm_range}")
-    if args.sharing not in SHARING:
+    if args.sharing is not None and args.sharing not in SHARING:
         close = difflib.get_close_matches(args.sharing, SHARING, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise UsageError(f"--sharing must be one of {', '.join(SHARING)}, got {args.sharing!r}{hint}")
@@ -170,13 +184,26 @@ def oracle_horizon(text: str | None) -> int | None:
     return horizon
 
 
-def load_checkpoint(path: str):
+def load_checkpoint(path: str, flag: str = "--checkpoint"):
     from mars_jax import checkpoint
 
     try:
         return checkpoint.load_model(path)
     except checkpoint.CheckpointError as e:
-        raise UsageError(f"--checkpoint: {e}") from None
+        raise UsageError(f"{flag}: {e}") from None
+
+
+def load_swarm_checkpoint(args: argparse.Namespace):
+    """The swarm model (config, params, meta) of ``--swarm-checkpoint``, checked to be one that
+    can play in ``--sharing``; the sharing the coordinated systems play (the model's by default)."""
+    from mars_jax import evaluation
+
+    cfg, params, meta = load_checkpoint(args.swarm_checkpoint, "--swarm-checkpoint")
+    try:
+        evaluation.check_swarm_model(cfg, args.sharing)
+    except ValueError as e:
+        raise UsageError(f"--swarm-checkpoint {args.swarm_checkpoint}: {e}") from None
+    return cfg, params, meta
 
 
 def plan(
@@ -202,10 +229,15 @@ class EvalRun:
 
     args: argparse.Namespace
     out: Path
-    cfg: object  # the model's dqn.DQNConfig
+    cfg: object  # the single-agent model's dqn.DQNConfig
     net_params: object
     payload: dict
     mesh: object = None  # a device mesh, or None: one device
+    swarm: tuple = ()  # the swarm model's (dqn.DQNConfig, params)
+
+    def model(self, system) -> tuple:
+        """(config, params) of the model that builds ``system`` (``evaluation.System.model``)."""
+        return self.swarm if system.model == "swarm" else (self.cfg, self.net_params)
 
 
 def json_number(value):
@@ -307,20 +339,27 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         checked = check_args(args)
         cfg, net_params, meta = load_checkpoint(args.checkpoint)
+        swarm_cfg, swarm_params, swarm_meta = load_swarm_checkpoint(args)
     except UsageError as e:
         return fail("eval.py", e)
-    return evaluate(args, checked, cfg, net_params, meta)
+    args.sharing = args.sharing or swarm_cfg.sharing
+    return evaluate(args, checked, cfg, net_params, meta, (swarm_cfg, swarm_params, swarm_meta))
 
 
-def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dict) -> int:
-    """Run every (size, system) of the plan, writing results after each; then the figures."""
+def evaluate(
+    args: argparse.Namespace, checked: dict, cfg, net_params, meta: dict, swarm: tuple | None = None
+) -> int:
+    """Run every (size, system) of the plan, writing results after each; then the figures.
+    ``swarm``: the swarm model's (config, params, meta) (None: MARS-k plays the single-agent
+    model too)."""
     from tqdm import tqdm
 
     out: Path = checked["out"]
     if out.exists() and args.overwrite:
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    run = EvalRun(args, out, cfg, net_params, run_header(args, meta))
+    swarm = swarm or (cfg, net_params, meta)
+    run = EvalRun(args, out, cfg, net_params, run_header(args, meta, swarm[2]), swarm=swarm[:2])
     if checked["devices"] > 1:
         from mars_jax import sharding
 
@@ -352,8 +391,8 @@ def evaluate(args: argparse.Namespace, checked: dict, cfg, net_params, meta: dic
     return 0
 
 
-def run_header(args: argparse.Namespace, meta: dict) -> dict:
-    """The results payload before any system ran: the run's arguments, model, machine, readings."""
+def run_header(args: argparse.Namespace, meta: dict, swarm_meta: dict | None = None) -> dict:
+    """The results payload before any system ran: the run's arguments, models, machine, readings."""
     import jax
 
     from mars_jax import host
@@ -362,6 +401,7 @@ def run_header(args: argparse.Namespace, meta: dict) -> dict:
     return {
         "args": {name: json_number(v) for name, v in vars(args).items()},
         "model": {"path": args.checkpoint, "trained": meta},
+        "swarm_model": {"path": getattr(args, "swarm_checkpoint", None), "trained": swarm_meta},
         "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)",
         "machine": f"{host.cpu_name()}, {os.cpu_count()} cores",
         "jax": jax.__version__,
@@ -391,7 +431,7 @@ def run_system(run: EvalRun, size: int, system) -> None:
         run.cfg, coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
     )
     key = jax.random.fold_in(jax.random.key(args.seed), size)
-    env, policy = system.build(run.cfg, run.net_params, size, readings_of(args), params)
+    env, policy = system.build(*run.model(system), size, readings_of(args), params)
     metrics, seconds = evaluation.timed_rollout(
         env, policy, key, args.episodes, params, run.mesh, args.time_repeats
     )

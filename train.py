@@ -88,7 +88,7 @@ class MetricsLog:
     COLUMNS = [
         "iteration", "env_steps", "grad_steps", "wall_s", "env_steps_per_s", "epsilon", "reward",
         "infeasible", "idle", "dead_end", "agree", "loss", "q", "demo_loss", "mazes", "maze_return",
-        "maze_coverage", "maze_decisions", "val_ratio", "val_infeasible",
+        "maze_coverage", "maze_decisions", "val_ratio", "val_infeasible", "maze_steps", "maze_makespan",
     ]  # fmt: skip
 
     def __init__(self, run_dir: Path, resume_from: int | None):
@@ -166,6 +166,8 @@ def summarise_chunk(m: dict, rs, wall: float, dt: float, cfg) -> dict:
         "maze_return": per_maze("maze_return"),
         "maze_coverage": per_maze("maze_coverage"),
         "maze_decisions": per_maze("maze_decisions"),
+        "maze_steps": per_maze("maze_steps"),
+        "maze_makespan": per_maze("maze_makespan"),
     }
 
 
@@ -200,7 +202,7 @@ def plot_learning_curve(run_dir: Path) -> Path | None:
         ("maze_return", "return per maze (Eq. 1, with global moves)"),
         ("infeasible", "infeasible (solid) and idle (dotted) action rate"),
         ("agree", "argmax agrees with the greedy planner"),
-        ("val_ratio", "validation: rl-1 / greedy-1 reward"),
+        ("val_ratio", "validation: rl-1 / greedy-1 reward (a swarm: vs greedy-k)"),
         ("loss", "loss (solid), margin loss (dotted)"),
         ("maze_coverage", "coverage when a maze ends"),
         ("q", "mean Q of the taken actions (scaled)"),
@@ -286,7 +288,8 @@ def run_meta(state, wall: float) -> dict:
 class ModelSelector:
     """Model selection: every ``eval_every`` iterations the parameters are validated and exported
     to model/ when they are the best so far (the highest rl-1 / greedy-1 reward among those with
-    a train-mode infeasible rate below 5%). Without ``eval_every`` the last parameters ship."""
+    a train-mode infeasible rate below 5%; a swarm's: ``evaluation.make_swarm_validator``).
+    Without ``eval_every`` the last parameters ship."""
 
     def __init__(self, cfg, run_dir: Path, resume: bool):
         import jax
@@ -333,10 +336,18 @@ class ModelSelector:
         info = json.loads((model / checkpoint.MODEL_FILE).read_text())
         info["run"] = run_meta(state, wall)
         (model / checkpoint.MODEL_FILE).write_text(json.dumps(info, indent=2) + "\n")
-        print(
-            f"best validation at iteration {self.best['iteration']}: rl-1 / greedy-1 "
-            f"{self.best['val_ratio']:.3f}, train-mode infeasible {self.best['val_infeasible']:.3f}"
-        )
+        if self.cfg.swarm:
+            k, b = self.cfg.num_agents, self.best
+            print(
+                f"best validation at iteration {b['iteration']}: MARS-{k} / greedy-{k} steps "
+                f"{b['val_steps_vs_greedy']:.3f}, makespan {b['val_makespan_vs_greedy']:.3f}, "
+                f"fallback rate {b['val_infeasible']:.3f}"
+            )
+        else:
+            print(
+                f"best validation at iteration {self.best['iteration']}: rl-1 / greedy-1 "
+                f"{self.best['val_ratio']:.3f}, train-mode infeasible {self.best['val_infeasible']:.3f}"
+            )
         return checkpoint.load_model(model)[1]
 
 
@@ -455,10 +466,22 @@ def show_progress(bar, postfix: dict, row: dict, n: int, lines: bool) -> None:
 
 
 def final_report(cfg, params, run_dir: Path, episodes: int) -> None:
-    """eval.json: the shipped parameters against greedy-1 on unseen mazes at the training size."""
+    """eval.json: the shipped parameters against greedy-1 (a swarm's: greedy-k and
+    coord-greedy-k) on unseen mazes at the training size."""
     import jax
 
     from mars_jax import evaluation
+
+    if cfg.swarm:
+        report = evaluation.swarm_report(cfg, params, cfg.size, jax.random.key(cfg.seed + 10_000), episodes)
+        (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
+        k, rows = cfg.num_agents, report["systems"]
+        for name in (f"MARS-{k}", f"coord-greedy-{k}"):
+            print(
+                f"unseen {cfg.size}x{cfg.size} mazes ({episodes}): {name} / greedy-{k} steps "
+                f"{rows[name]['steps_vs_greedy']:.3f}, makespan {rows[name]['makespan_vs_greedy']:.3f}"
+            )
+        return
 
     report = evaluation.single_agent_report(
         cfg, params, cfg.size, jax.random.key(cfg.seed + 10_000), episodes

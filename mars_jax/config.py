@@ -25,7 +25,7 @@ from mars_jax.maze import MIN_SIZE
 from mars_jax.types import EnvConfig, EnvParams
 
 # The run's keys that are EnvConfig and EnvParams fields (``DQNConfig.env_config`` / ``env_params``).
-ENV_CONFIG_KEYS = ("size", "width", "thickness", "observation")
+ENV_CONFIG_KEYS = ("size", "width", "thickness", "observation", "sharing")
 ENV_PARAMS_KEYS = ("coverage", "max_rounds", "loop_fraction", "idle_reward", "charge_relocation")
 
 
@@ -59,7 +59,14 @@ class DQNConfig:
     ``"cluster"``; ``demo_weight`` ->
     ``demo_weight_end`` (linear over ``demo_decay_steps`` transitions): the weight of DQfD's
     large-margin loss ``max_a [Q(s, a) + demo_margin * (a != a_E)] - Q(s, a_E)`` toward the
-    greedy local planner's cluster a_E at every sampled state (0: none).
+    demonstrator's cluster a_E at every sampled state (0: none); ``demo_policy`` is the
+    demonstrator: ``"greedy"`` (the greedy local planner) or ``"coordinated"`` (coord-greedy-k,
+    ``policies.coordinated``, its tuned weight and radius; a swarm only).
+
+    The swarm (issue 23): with ``num_agents`` k >= 2 the planner trains in ``SwarmEnv`` (Algorithm
+    1, k agents per maze, ``sharing`` what teammates tell each other; ``mars_jax.swarm_mdp``):
+    ``num_envs`` mazes give ``num_envs * k`` transitions a round, one per agent, all played by the
+    one shared network; ``max_rounds`` counts rounds.
     """
 
     # environment (defaults of EnvConfig's and EnvParams' fields are theirs: ENV_CONFIG_KEYS,
@@ -75,6 +82,8 @@ class DQNConfig:
     charge_relocation: bool = EnvParams.charge_relocation
     observation: str = EnvConfig.observation
     action_mask: bool = False
+    num_agents: int = 1  # k >= 2: the swarm (mars_jax.swarm_mdp)
+    sharing: str = EnvConfig.sharing
     # run length and batching
     num_envs: int = 512
     total_steps: int = 1_000_000
@@ -103,6 +112,7 @@ class DQNConfig:
     demo_weight_end: float = 0.0
     demo_decay_steps: int = 0
     demo_margin: float = 0.8
+    demo_policy: str = "greedy"
     # network
     q_network: str = "cnn"
     features: tuple[int, ...] = (16, 32)
@@ -126,19 +136,34 @@ class DQNConfig:
         check_config(self)
 
     @property
+    def swarm(self) -> bool:
+        """Trains in the swarm (``num_agents`` >= 2)."""
+        return self.num_agents > 1
+
+    @property
+    def num_actors(self) -> int:
+        """Decisions a batched env step makes: ``num_envs`` times ``num_agents``."""
+        return self.num_envs * self.num_agents
+
+    @property
     def steps_per_iter(self) -> int:
-        return self.num_envs * self.env_steps_per_iter
+        return self.num_actors * self.env_steps_per_iter
 
     @property
     def num_iterations(self) -> int:
         return max(1, self.total_steps // self.steps_per_iter)
 
     def env_config(self, train: bool = True, num_agents: int = 1, **overrides) -> EnvConfig:
-        """The environment this config trains in (``ENV_CONFIG_KEYS``; with ``train=False``,
+        """One agent's environment of this config (``ENV_CONFIG_KEYS``; with ``train=False``,
         ``num_agents`` and ``overrides`` of other ``EnvConfig`` fields, such as another size or
-        the swarm rules' readings, one it is evaluated in)."""
+        the swarm rules' readings, one it is evaluated in). A swarm's training env is
+        ``swarm_env_config``."""
         keys = {k: getattr(self, k) for k in ENV_CONFIG_KEYS} | overrides
         return EnvConfig(**keys, num_agents=num_agents, train=train)
+
+    def swarm_env_config(self) -> EnvConfig:
+        """The swarm's training env (``num_agents`` >= 2): Algorithm 1 with k agents."""
+        return self.env_config(train=False, num_agents=self.num_agents)
 
     def env_params(self, params: EnvParams | None = None) -> EnvParams:
         """``params`` (default ``EnvParams()``) with this run's ``ENV_PARAMS_KEYS`` (coverage,
@@ -180,6 +205,7 @@ class DQNConfig:
 
 Q_NETWORKS = ("cnn", "cluster")
 BOOTSTRAPS = ("argmax", "greedy")
+DEMO_POLICIES = ("greedy", "coordinated")
 
 
 def check_config(c: DQNConfig) -> None:
@@ -241,6 +267,23 @@ def check_config(c: DQNConfig) -> None:
         raise ValueError(f"bootstrap must be one of {BOOTSTRAPS}, got {c.bootstrap!r}")
     if c.n_step > 64:
         raise ValueError(f"n_step must be at most 64, got {c.n_step}")
+    if c.demo_policy not in DEMO_POLICIES:
+        raise ValueError(f"demo_policy must be one of {DEMO_POLICIES}, got {c.demo_policy!r}")
+    if not isinstance(c.num_agents, int) or isinstance(c.num_agents, bool) or c.num_agents < 1:
+        raise ValueError(f"num_agents must be a positive integer, got {c.num_agents!r}")
+    if c.num_agents < 2:  # what only a swarm has
+        if c.sharing != EnvConfig.sharing:
+            raise ValueError(f"sharing {c.sharing!r} is a swarm's: num_agents must be at least 2, got 1")
+        if c.observation == "team":
+            raise ValueError("observation 'team' reads teammates: num_agents must be at least 2, got 1")
+        if c.demo_policy == "coordinated":
+            raise ValueError("demo_policy 'coordinated' is a swarm's: num_agents must be at least 2, got 1")
+    elif not c.action_mask:
+        raise ValueError("a swarm (num_agents >= 2) trains with action_mask: true")
+    if c.num_actors > c.buffer_size:
+        raise ValueError(
+            f"buffer_size ({c.buffer_size}) must hold one batch of num_envs x num_agents ({c.num_actors})"
+        )
     c.env_config()  # the environment's own checks (maze geometry, the observation kind)
 
 

@@ -14,9 +14,13 @@ on the Double DQN target
     y = reward_scale * R + gamma^m (1 - terminal) * Q_target(s', argmax_{a in mask} Q_online(s', a))
 
 (R the m-step return, m <= n_step) with the Huber loss, plus ``demo_weight`` times DQfD's
-large-margin loss toward the greedy planner's cluster, and Adam; every ``target_period``
+large-margin loss toward the demonstrator's cluster, and Adam; every ``target_period``
 gradient steps the target moves to ``tau * online + (1 - tau) * target``
 (``optax.incremental_update``). The loss is ``make_loss(config)``.
+
+With ``num_agents`` k >= 2 the envs are swarms (``mars_jax.swarm_mdp``): a batched env step is a
+round of ``num_envs`` mazes and gives ``num_envs * k`` transitions ("actors", env-major: actor
+``e * k + i`` is agent i of env e), each agent's own, all acted and learnt by the one network.
 """
 
 from __future__ import annotations
@@ -33,9 +37,9 @@ import optax
 from flax import struct
 from jax.sharding import Mesh
 
-from mars_jax import observations, planners, policies, replay, sharding
+from mars_jax import observations, planners, policies, replay, sharding, swarm_mdp
 from mars_jax.config import BOOTSTRAPS, Q_NETWORKS, DQNConfig, check_config
-from mars_jax.env import ExplorationEnv
+from mars_jax.env import ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvParams, EnvState, StepInfo
 
 __all__ = ["BOOTSTRAPS", "Q_NETWORKS", "DQNConfig", "check_config"]  # their home is mars_jax.config
@@ -51,8 +55,9 @@ class RunnerState:
     buffer: replay.Buffer
     env_state: EnvState
     obs: Any  # the current observations, compact (``observations.compact``), leading axis num_envs
-    pending: replay.Transition  # each env's last n_step - 1 one-step transitions [num_envs, n_step - 1]
-    pending_end: chex.Array  # bool[num_envs, n_step - 1]: the episode ended at that transition
+    # (a swarm: [num_envs, k])
+    pending: replay.Transition  # each actor's last n_step - 1 one-step transitions [actors, n_step - 1]
+    pending_end: chex.Array  # bool[actors, n_step - 1]: the episode ended at that transition
     # (with n_step 1 both hold one unused slot)
     env_params: EnvParams
     key: chex.Array
@@ -139,8 +144,25 @@ def polyak(online: Any, target: Any, tau: float) -> Any:
     return optax.incremental_update(online, target, tau)
 
 
-def make_env(config: DQNConfig) -> ExplorationEnv:
+def make_env(config: DQNConfig) -> ExplorationEnv | SwarmEnv:
+    """The env a config trains in: the single-agent training MDP, or a swarm's ``SwarmEnv``."""
+    if config.swarm:
+        return SwarmEnv(config.swarm_env_config())
     return ExplorationEnv(config.env_config())
+
+
+def flat(tree: Any) -> Any:
+    """A swarm's [num_envs, k, ...] leaves as [num_envs * k, ...] (actors, env-major)."""
+    return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), tree)
+
+
+def make_expert(config: DQNConfig, env: SwarmEnv) -> swarm_mdp.Expert:
+    """The swarm's demonstrator (``demo_policy``): the greedy planner's cluster, or
+    coord-greedy-k's (``policies.coordinated``, its tuned weight and radius); -1 at a dead end."""
+    if config.demo_policy == "coordinated":
+        coordinated = policies.coordinated(env)
+        return lambda obs, state: jnp.maximum(coordinated(obs, state), -1).astype(jnp.int32)
+    return lambda obs, state: planners.expert(state.plan)
 
 
 def _compact(config: DQNConfig, obs: jax.Array) -> Any:
@@ -259,6 +281,32 @@ def step_stats(plan: Any, best: jax.Array, reward: jax.Array, info: StepInfo) ->
         "maze_return": (done * info.metrics.reward[:, 0]).sum(),
         "maze_coverage": (done * info.coverage).sum(),
         "maze_decisions": (done * info.metrics.decisions[:, 0]).sum(),
+        "maze_steps": (done * info.metrics.steps[:, 0]).sum(),
+        "maze_makespan": (done * info.metrics.steps[:, 0]).sum(),
+    }
+
+
+def swarm_step_stats(
+    plan: Any, action: jax.Array, best: jax.Array, rec: swarm_mdp.Round
+) -> dict[str, jax.Array]:
+    """``step_stats`` of a swarm's round (``plan`` and actions per actor, ``rec`` per env): the
+    maze sums are the swarm's (its reward, its agents' decisions and steps, its makespan)."""
+    done = (rec.terminated | rec.truncated).astype(jnp.float32)
+    decided = ~plan.dead_end
+    taken = jnp.take_along_axis(plan.feasible, action[:, None], axis=-1)[:, 0]
+    m = rec.metrics
+    return {
+        "reward": rec.reward.mean(),
+        "infeasible": jnp.sum(~taken & decided) / jnp.maximum(jnp.sum(decided), 1),
+        "idle": jnp.float32(0.0),  # the mask: every pick is a frontier cluster
+        "dead_end": plan.dead_end.astype(jnp.float32).mean(),
+        "agree": jnp.sum((best == plan.greedy_action) & decided) / jnp.maximum(jnp.sum(decided), 1),
+        "mazes": done.sum(),
+        "maze_return": (done * m.reward.sum(-1)).sum(),
+        "maze_coverage": (done * rec.coverage).sum(),
+        "maze_decisions": (done * m.decisions.sum(-1)).sum(),
+        "maze_steps": (done * m.steps.sum(-1)).sum(),
+        "maze_makespan": (done * m.steps.max(-1)).sum(),
     }
 
 
@@ -266,9 +314,11 @@ def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
     """``init(key)``: fresh networks, optimiser, an empty buffer and ``num_envs`` reset mazes."""
     env = make_env(config)
     tx = optimizer(config)
-    # The last n_step - 1 one-step transitions of each env (one unused slot for one-step
+    # The last n_step - 1 one-step transitions of each actor (one unused slot for one-step
     # returns: orbax does not save empty arrays).
     n, pend = config.num_envs, max(config.n_step - 1, 1)
+    actors = config.num_actors
+    reset = functools.partial(swarm_mdp.reset, env) if config.swarm else env.reset
 
     def init(key: jax.Array) -> RunnerState:
         k_bank, k_net, k_reset, k_stagger, k_run = jax.random.split(key, 5)
@@ -276,7 +326,7 @@ def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
             k_bank, config.maze_bank, config.env_params(env.default_params)
         )
         params = config.init_params(k_net)
-        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), env_params)
+        obs, env_state = jax.vmap(reset, in_axes=(0, None))(jax.random.split(k_reset, n), env_params)
         # Staggered round counters: the first mazes are truncated at different times, so the
         # envs do not all restart together (a batch of identical maze ages skews the buffer).
         if config.stagger:
@@ -290,8 +340,8 @@ def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
             buffer=replay.init(config.buffer_size, example),
             env_state=env_state,
             obs=_compact(config, obs),
-            pending=jax.tree_util.tree_map(lambda x: jnp.zeros((n, pend, *x.shape), x.dtype), example),
-            pending_end=jnp.zeros((n, pend), bool),
+            pending=jax.tree_util.tree_map(lambda x: jnp.zeros((actors, pend, *x.shape), x.dtype), example),
+            pending_end=jnp.zeros((actors, pend), bool),
             env_params=env_params,
             key=k_run,
             iteration=jnp.int32(0),
@@ -360,7 +410,7 @@ def make_iteration(
     tx = optimizer(config)
     eps_fn = epsilon_schedule(config)
     demo_fn = demo_schedule(config)
-    n = config.num_envs
+    n, actors = config.num_envs, config.num_actors
 
     def env_step(rs: RunnerState, _):
         keys = jax.random.split(rs.key, 6)
@@ -375,18 +425,58 @@ def make_iteration(
         one_step = one_step_transition(config, rs.obs, plan, action, reward, info)
         end = info.terminated | info.truncated
         transition, pending, pending_end = fold_window(config, one_step, end, rs.pending, rs.pending_end)
-        full = rs.env_steps >= (config.n_step - 1) * n  # the oldest slot of the window is real
+        return stored(rs, transition, pending, pending_end, env_state, obs, key), {
+            **step_stats(plan, best, reward, info),
+            "epsilon": eps,
+        }
+
+    def stored(rs: RunnerState, transition, pending, pending_end, env_state, obs, key) -> RunnerState:
+        full = rs.env_steps >= (config.n_step - 1) * actors  # the oldest slot of the window is real
         buffer = jax.lax.cond(full, lambda b: replay.add(b, transition), lambda b: b, rs.buffer)
-        rs = rs.replace(
+        return rs.replace(
             buffer=buffer,
             env_state=split(env_state),
             obs=split(_compact(config, obs)),
             pending=split(pending),
             pending_end=split(pending_end),
             key=key,
-            env_steps=rs.env_steps + n,
+            env_steps=rs.env_steps + actors,
         )
-        return rs, {**step_stats(plan, best, reward, info), "epsilon": eps}
+
+    if config.swarm:
+        k, own = config.num_agents, env.cfg.own_cluster
+        expert = make_expert(config, env)
+        swarm_step = functools.partial(swarm_mdp.step, env, expert=expert)
+
+    def swarm_env_step(rs: RunnerState, _):
+        """A round of every swarm: one transition per actor (``swarm_mdp``)."""
+        keys = jax.random.split(rs.key, 6)
+        key = keys[0]
+        q = net.apply(rs.params, _expand(config, flat(rs.obs)))
+        plan = flat(rs.env_state.plan)  # each actor's decision at the round's start
+        eps = eps_fn(rs.env_steps)
+        action, best = select_actions(config, q, plan.frontier, plan.feasible, eps, keys[1:5])
+        now = flat(jax.vmap(expert)(_expand(config, rs.obs), rs.env_state))
+        obs, env_state, rec = jax.vmap(swarm_step, in_axes=(0, 0, None))(
+            rs.env_state, action.reshape(n, k), rs.env_params
+        )
+        end = jnp.repeat(rec.terminated | rec.truncated, k)
+        one_step = replay.Transition(
+            obs=flat(rs.obs),
+            action=action,
+            reward=flat(rec.reward),
+            discount=config.gamma * (1.0 - jnp.repeat(rec.terminated, k).astype(jnp.float32)),
+            next_obs=_compact(config, flat(rec.final_observation)),
+            next_mask=replay.pack_mask(flat(rec.final_mask)),
+            mask=replay.pack_mask(swarm_mdp.decision_mask(plan, own)),
+            expert=now,
+            next_expert=flat(rec.final_expert),
+        )
+        transition, pending, pending_end = fold_window(config, one_step, end, rs.pending, rs.pending_end)
+        return stored(rs, transition, pending, pending_end, env_state, obs, key), {
+            **swarm_step_stats(plan, action, best, rec),
+            "epsilon": eps,
+        }
 
     loss_fn = make_loss(config)
 
@@ -416,7 +506,8 @@ def make_iteration(
         return rs, {"loss": nan, "q": nan, "demo_loss": nan, "learned": jnp.float32(0.0)}
 
     def iteration(rs: RunnerState):
-        rs, stats = jax.lax.scan(env_step, rs, None, config.env_steps_per_iter)
+        one_step = swarm_env_step if config.swarm else env_step
+        rs, stats = jax.lax.scan(one_step, rs, None, config.env_steps_per_iter)
         stats = {k: (v.sum() if k.startswith("maze") else v.mean()) for k, v in stats.items()}
         if config.grad_steps_per_iter:
             rs, learned = jax.lax.cond(rs.buffer.size >= config.learning_starts, learn, skip, rs)

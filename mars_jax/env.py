@@ -153,18 +153,31 @@ class _Base:
         fresh = lambda key, p: _Base.new_maze(self, key, p)  # noqa: E731
         return batching.where_needed(fresh, done, state.replace(plan=None), state.key, params)
 
-    def view(self, grid: jax.Array, pos: jax.Array, plan: planners.LocalPlan | None) -> jax.Array:
-        """One agent's observation (``observations.observe``) from its map, cell and local plan."""
+    def view(
+        self,
+        grid: jax.Array,
+        pos: jax.Array,
+        plan: planners.LocalPlan | None,
+        team: teammates.Team | None = None,
+    ) -> jax.Array:
+        """One agent's observation (``observations.observe``) from its map, cell, local plan and,
+        for ``"team"``, what it knows of its teammates (None: nothing)."""
         c = self.cfg
         return observations.observe(
-            c.observation, grid, pos, plan, c.window, c.clusters_per_side, c.path_bound, c.lidar_range
+            c.observation, grid, pos, plan, c.window, c.clusters_per_side, c.path_bound, c.lidar_range, team
         )
 
     def observe(self, state: EnvState) -> jax.Array:
         """[k, *observation_shape]: each agent's observation of kind ``cfg.observation``
-        (``observations``: int8 cell codes, uint8 codes and path lengths, or float32 features)."""
-        plans = self.local_plans(state) if observations.kind(self.cfg.observation).needs_plan else None
-        return _per_agent(self.view, state.agents.map, state.agents.pos, plans)
+        (``observations``: int8 cell codes, uint8 codes and path lengths, or float32 features;
+        ``"team"`` reads each agent's table at the round's start, ``teammates.teams``)."""
+        kind = observations.kind(self.cfg.observation)
+        plans = self.local_plans(state) if kind.needs_plan else None
+        a = state.agents
+        if kind.needs_team and self.cfg.num_agents > 1:
+            team = teammates.teams(a.mates, a.mates_turn, state.round)
+            return _per_agent(self.view, a.map, a.pos, plans, team)
+        return _per_agent(self.view, a.map, a.pos, plans)
 
     def local_plans(self, state: EnvState) -> planners.LocalPlan:
         """Every agent's ``planners.local_plan`` (leading axis k): the one the state carries

@@ -65,7 +65,10 @@ class System:
     ``label`` what a reader sees (``"greedy-5"``); ``make_env(config, size, readings)`` and
     ``make_policy(env, config, net_params, params)`` build it for a model and a run's
     ``EnvParams`` (the teacher's look-ahead plays them); ``table``: a row of the
-    results; ``mars``: a point of MARS's agent sweep (Fig. 4c: rl-1 is MARS with one agent)."""
+    results; ``mars``: a point of MARS's agent sweep (Fig. 4c: rl-1 is MARS with one agent);
+    ``model``: which model builds it, ``"single"`` (the single-agent planner,
+    ``checkpoints/default``) or ``"swarm"`` (the one trained in the swarm, ``checkpoints/swarm``:
+    MARS-k, in the env and sharing option it was trained in)."""
 
     name: str
     label: str
@@ -75,6 +78,7 @@ class System:
     table: bool = True
     mars: bool = False
     render: bool = True  # ``eval.py --render`` draws it (the teacher's batched look-aheads: not)
+    model: str = "single"
 
     def build(
         self,
@@ -113,8 +117,8 @@ class Coordination:
     ``benchmarks/coordination.py``, docs/evaluation.md)."""
 
     sharing: str = "intents"  # benchmarks/coordination.py's pick on training mazes (k = 5, 50x50)
-    weight: float = 1.0
-    radius: float = 10.0
+    weight: float = policies.COORD_WEIGHT
+    radius: float = policies.COORD_RADIUS
 
 
 def _coordinated(coord: Coordination) -> PolicyMaker:
@@ -145,17 +149,20 @@ def systems(
     oracle: int | None = None,
     coord: Coordination | None = None,
 ) -> list[System]:
-    """The comparison's systems in the order they run: the paper's four (greedy-1, rl-1,
-    greedy-k, MARS-k), coord-greedy-k (``coord``, ``Coordination()`` by default; in its own
+    """The comparison's systems in the order they run: greedy-1, rl-1, greedy-k, MARS-k (the
+    swarm-trained model, in its sharing option), MARS-k-alone (the paper's MARS: the single-agent
+    model in k agents), coord-greedy-k (``coord``, ``Coordination()`` by default; in its own
     sharing option, the others in SPEC's), the ``BASELINES`` (unless ``baselines`` is False),
     ``oracle-1`` (the privileged teacher with a look-ahead of ``oracle`` greedy rounds,
     ``teacher.FULL`` to the end; not run when None), then MARS with each other k of the
-    ``sweep`` (k = 1 is rl-1, k = ``k`` MARS-k: not run twice)."""
+    ``sweep`` (the paper's, as MARS-k-alone; k = 1 is rl-1, k = ``k`` MARS-k-alone: not run
+    twice)."""
     out = [
         System("greedy-1", "greedy-1", 1, _agents(1), _greedy),
         System("rl-1", "rl-1", 1, _agents(1), _trained, mars=True),
         System("greedy-k", f"greedy-{k}", k, _agents(k), _greedy),
-        System("MARS-k", f"MARS-{k}", k, _agents(k), _trained, mars=True),
+        System("MARS-k", f"MARS-{k}", k, _agents(k), _trained, model="swarm"),
+        System("MARS-k-alone", f"MARS-{k}-alone", k, _agents(k), _trained, mars=True),
     ]
     coord = coord or Coordination()
     coord_env = _sharing(k, coord.sharing)
@@ -336,11 +343,96 @@ def main(argv=None) -> int:
     return 0
 
 
+def check_swarm_model(config: Any, sharing: str | None = None) -> None:
+    """Raise ``ValueError`` naming the problem unless ``config`` (a ``dqn.DQNConfig``) is a swarm
+    model that can play in ``sharing`` (None: its own): trained with at least 2 agents, and in
+    that sharing option (it reads what its training option told it)."""
+    if not config.swarm:
+        raise ValueError(f"not a swarm model: it was trained with {config.num_agents} agent")
+    if sharing is not None and sharing != config.sharing:
+        raise ValueError(
+            f"the swarm model was trained with sharing {config.sharing!r}, not {sharing!r} "
+            "(MARS-k plays in the option it was trained with)"
+        )
+
+
+def swarm_scores(metrics: dict[str, np.ndarray], greedy: dict[str, np.ndarray]) -> dict[str, float]:
+    """A swarm's figures against greedy-k's on the same mazes (per-episode metrics of each):
+    its mean reward, steps and makespan, the ratios of its steps and makespan to greedy-k's, and
+    ``score`` = greedy-k's steps / its steps and greedy-k's makespan / its makespan, averaged
+    (1: greedy-k's; higher is better)."""
+    mean = {m: float(np.mean(metrics[m])) for m in ("reward", "steps", "makespan", "fallbacks", "decisions")}
+    steps = mean["steps"] / float(np.mean(greedy["steps"]))
+    makespan = mean["makespan"] / float(np.mean(greedy["makespan"]))
+    return {
+        **mean,
+        "steps_vs_greedy": steps,
+        "makespan_vs_greedy": makespan,
+        "score": 0.5 * (1.0 / steps + 1.0 / makespan),
+        "fallback_rate": mean["fallbacks"] / max(mean["decisions"], 1.0),
+    }
+
+
+def make_swarm_validator(config: Any, key: jax.Array, episodes: int):
+    """``validate(net_params) -> dict`` for a swarm model (``config.num_agents`` >= 2): MARS-k in
+    its training env (its sharing) on ``episodes`` fixed validation mazes, against greedy-k there
+    (computed once): ``val_ratio`` is ``swarm_scores``'s score, ``val_infeasible`` the rate of
+    decisions replaced by the fallbacks."""
+    params = eval_params(config)
+    env = SwarmEnv(config.swarm_env_config())
+    states = rollout.new_mazes(env, key, episodes, params)
+    greedy = jax.device_get(jax.jit(lambda s: rollout.rollout(env, s, params))(states))
+
+    @jax.jit
+    def play(net_params):
+        return rollout.rollout(env, states, params, policies.trained(config, net_params, env))
+
+    def validate(net_params) -> dict[str, float]:
+        s = swarm_scores(jax.device_get(play(net_params)), greedy)
+        return {
+            "val_reward": s["reward"],
+            "val_steps_vs_greedy": s["steps_vs_greedy"],
+            "val_makespan_vs_greedy": s["makespan_vs_greedy"],
+            "val_ratio": s["score"],
+            "val_infeasible": s["fallback_rate"],
+        }
+
+    return validate
+
+
+def swarm_report(config: Any, net_params: Any, size: int, key: jax.Array, episodes: int = 32) -> dict:
+    """A swarm model's figures on unseen mazes at ``size``: MARS-k (its sharing), greedy-k and
+    coord-greedy-k (``Coordination()`` in the model's sharing) on the same mazes, each system's
+    mean reward, steps, makespan and overlap, and MARS-k's and coord-greedy-k's
+    ``swarm_scores`` against greedy-k."""
+    params = eval_params(config, max_rounds=40 * size)
+    k = config.num_agents
+    env = swarm_env(config, size, k)
+    c = Coordination(config.sharing)
+    built = {
+        f"greedy-{k}": (env, policies.greedy_policy),
+        f"coord-greedy-{k}": (env, policies.coordinated(env, c.weight, c.radius)),
+        f"MARS-{k}": (env, policies.trained(config, net_params, env)),
+    }
+    res = run_systems(built, key, episodes, params)
+    report = {
+        name: {m: float(np.mean(v[m])) for m in ("reward", "steps", "makespan", "overlap")}
+        for name, v in res.items()
+    }
+    for name in (f"coord-greedy-{k}", f"MARS-{k}"):
+        report[name] |= {
+            m: v for m, v in swarm_scores(res[name], res[f"greedy-{k}"]).items() if m.endswith("greedy")
+        }
+    return {"size": size, "episodes": episodes, "sharing": config.sharing, "systems": report}
+
+
 def make_validator(config: Any, key: jax.Array, episodes: int, steps: int = 50):
     """``validate(net_params) -> dict``: rl-1's mean reward on ``episodes`` fixed validation
     mazes at ``config.size`` (``config``: a ``dqn.DQNConfig``), its ratio to greedy-1's there
     (computed once), and the train-mode infeasible rate. One compilation; used by ``train.py``
-    for model selection."""
+    for model selection. A swarm's is ``make_swarm_validator``."""
+    if config.swarm:
+        return make_swarm_validator(config, key, episodes)
     params = eval_params(config)
     env = swarm_env(config, config.size, 1)
     train_env = ExplorationEnv(config.env_config())

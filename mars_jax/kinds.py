@@ -6,7 +6,7 @@ these names.
 
 from __future__ import annotations
 
-KINDS = ("map", "distance", "features")
+KINDS = ("map", "distance", "features", "team")
 DISTANCE_BYTE = 255  # the ``"distance"`` kind's path lengths are bytes, 255 meaning unreachable
 
 

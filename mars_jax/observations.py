@@ -14,8 +14,13 @@ floats itself (``network_input``, called inside ``networks.QNetwork`` and ``Clus
   cell reads 1).
 - ``"features"``: float32[25, NUM_FEATURES], one row per cluster action: what the planner knows
   about it (``cluster_features``); the network input is the observation itself.
+- ``"team"`` (the swarm's): float32[25, NUM_FEATURES + 4], the features and per-cluster
+  teammate numbers from the agent's table (``teammates.COLUMNS``: how near the goal the nearest
+  known teammate stands, the coordinated rule's repulsion there, how old that knowledge is, how
+  many teammates it knows of); with no teammate known they read as far, 0, old and none.
 
-Every kind is computed from the agent's map, its position and its ``types.LocalPlan``, so an
+Every kind is computed from the agent's map, its position and its ``types.LocalPlan`` (and
+``"team"`` from its ``teammates.Team``), so an
 environment that already planned the next decision pays nothing more for it. ``compact`` /
 ``expand`` give the replay buffer's small form of each kind (2-bit cell codes, bytes, float16)
 and back.
@@ -35,7 +40,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from mars_jax import maps, replay
+from mars_jax import maps, replay, teammates
 from mars_jax.kinds import DISTANCE_BYTE, KINDS, check_kind
 from mars_jax.types import LocalPlan
 
@@ -130,11 +135,31 @@ def cluster_features(
     return jnp.stack(columns, axis=-1)
 
 
-def _map_view(grid, pos, plan, window, per_side, path_bound, radius) -> jax.Array:
+def team_features(
+    grid: jax.Array,
+    pos: jax.Array,
+    plan: LocalPlan,
+    window: int,
+    per_side: int,
+    path_bound: int,
+    radius: int,
+    team: teammates.Team | None = None,
+) -> jax.Array:
+    """float32[per_side**2, NUM_FEATURES + len(teammates.COLUMNS)]: ``cluster_features`` and the
+    teammate numbers of each cluster's goal (``teammates.columns``; ``team`` None: none known)."""
+    own = cluster_features(grid, pos, plan, window, per_side, path_bound, radius)
+    return jnp.concatenate([own, teammates.columns(plan.goal, team)], axis=-1)
+
+
+def _features_view(grid, pos, plan, window, per_side, path_bound, radius, team=None) -> jax.Array:
+    return cluster_features(grid, pos, plan, window, per_side, path_bound, radius)
+
+
+def _map_view(grid, pos, plan, window, per_side, path_bound, radius, team=None) -> jax.Array:
     return maps.local_window(grid, pos, window)
 
 
-def _distance_view(grid, pos, plan, window, per_side, path_bound, radius) -> jax.Array:
+def _distance_view(grid, pos, plan, window, per_side, path_bound, radius, team=None) -> jax.Array:
     codes = maps.local_window(grid, pos, window).astype(jnp.uint8)
     return jnp.stack([codes, distance_bytes(plan, window)], axis=-1)
 
@@ -154,13 +179,18 @@ def _cluster_shape(window: int, per_side: int) -> tuple[int, ...]:
     return (per_side * per_side, NUM_FEATURES)  # the features are their own network input
 
 
+def _team_shape(window: int, per_side: int) -> tuple[int, ...]:
+    return (per_side * per_side, NUM_FEATURES + len(teammates.COLUMNS))
+
+
 @dataclasses.dataclass(frozen=True)
 class Kind:
     """One observation kind. ``shape(window, per_side)`` / ``input_shape(...)``: one agent's
     observation and network input; ``dtype``: the observation's; ``bounds``: the env's
     ``observation_space`` Box, ``input_bounds`` the float input's (the gymnax adapter's Box);
-    ``needs_plan``: ``observe`` reads the local plan; ``spatial``: the input is a map a CNN can
-    read; ``observe(grid, pos, plan, window, per_side, path_bound, radius)``;
+    ``needs_plan``: ``observe`` reads the local plan; ``needs_team``: it reads the agent's
+    ``teammates.Team``; ``spatial``: the input is a map a CNN can read;
+    ``observe(grid, pos, plan, window, per_side, path_bound, radius, team=None)``;
     ``network_input(obs, path_bound)``; ``compact(obs) -> dict`` / ``expand(dict)``: the replay
     forms (``compact`` in the module docstring)."""
 
@@ -176,6 +206,7 @@ class Kind:
     network_input: Callable[[jax.Array, int], jax.Array]
     compact: Callable[[jax.Array], dict[str, jax.Array]]
     expand: Callable[[dict[str, jax.Array]], jax.Array]
+    needs_team: bool = False
 
 
 KIND: dict[str, Kind] = {
@@ -218,9 +249,24 @@ KIND: dict[str, Kind] = {
         spatial=False,
         shape=_cluster_shape,
         input_shape=_cluster_shape,
-        observe=cluster_features,
+        observe=_features_view,
         network_input=lambda obs, path_bound: obs,
         compact=lambda obs: {"features": obs.astype(jnp.float16)},  # a relative error below 1e-3
+        expand=lambda stored: stored["features"].astype(jnp.float32),
+    ),
+    "team": Kind(
+        name="team",
+        dtype=jnp.dtype(jnp.float32),
+        bounds=(-1.0, 1.0),
+        input_bounds=(-1.0, 1.0),
+        needs_plan=True,
+        needs_team=True,
+        spatial=False,
+        shape=_team_shape,
+        input_shape=_team_shape,
+        observe=team_features,
+        network_input=lambda obs, path_bound: obs,
+        compact=lambda obs: {"features": obs.astype(jnp.float16)},
         expand=lambda stored: stored["features"].astype(jnp.float32),
     ),
 }
@@ -240,7 +286,7 @@ def shape(name: str, window: int = maps.WINDOW_SIZE, per_side: int = maps.CLUSTE
 
 def dtype(name: str) -> jnp.dtype:
     """The observation's dtype: int8 cell codes (``"map"``), uint8 codes and path lengths
-    (``"distance"``), float32 (``"features"``)."""
+    (``"distance"``), float32 (``"features"``, ``"team"``)."""
     return kind(name).dtype
 
 
@@ -258,9 +304,11 @@ def observe(
     per_side: int,
     path_bound: int,
     radius: int,
+    team: teammates.Team | None = None,
 ) -> jax.Array:
-    """One agent's observation of kind ``name`` (``plan`` may be None for ``"map"``)."""
-    return kind(name).observe(grid, pos, plan, window, per_side, path_bound, radius)
+    """One agent's observation of kind ``name`` (``plan`` may be None for ``"map"``; ``team``
+    is read by ``"team"`` only, None: no teammate known)."""
+    return kind(name).observe(grid, pos, plan, window, per_side, path_bound, radius, team)
 
 
 def network_input(name: str, obs: jax.Array, path_bound: int) -> jax.Array:

@@ -12,7 +12,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from mars_jax.evaluation import SYSTEMS  # noqa: E402
 
-STYLE = {"greedy-1": "o--", "rl-1": "s--", "greedy-k": "^-", "MARS-k": "D-", "coord-greedy-k": "v-"}
+STYLE = {
+    "greedy-1": "o--",
+    "rl-1": "s--",
+    "greedy-k": "^-",
+    "MARS-k": "D-",
+    "MARS-k-alone": "d:",
+    "coord-greedy-k": "v-",
+}
 RATIOS = ("coverage", "overlap", "time_vs_greedy_1", "time_per_maze_s", "reward_vs_greedy_1")  # no interval
 
 

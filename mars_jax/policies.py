@@ -26,6 +26,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from mars_jax import teammates
 from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvParams, EnvState
 
@@ -83,19 +84,15 @@ def trained(config: Any, params: Any, env: SwarmEnv) -> Policy:
     return q_argmax(config.network(), params, env, config.action_mask)
 
 
-def repulsion(goal: jax.Array, mates: jax.Array, known: jax.Array, radius: float) -> jax.Array:
-    """float32[A]: sum over the teammates the agent knows of (``mates`` int32[k, 2] where it
-    knows them to stand, ``known`` bool[k], itself excluded by the caller) of
-    ``max(0, radius - |goal - teammate|)`` (Euclidean) for each cluster's goal ``goal`` int32[A, 2]."""
-    delta = (goal[:, None, :] - mates[None, :, :]).astype(jnp.float32)
-    dist = jnp.sqrt(jnp.sum(delta * delta, axis=-1))  # [A, k]
-    return jnp.sum(jnp.where(known[None, :], jnp.maximum(0.0, radius - dist), 0.0), axis=-1)
+# coord-greedy-k's repulsion, tuned on training mazes (benchmarks/coordination.py, docs/evaluation.md)
+COORD_WEIGHT = 1.0  # steps per cell
+COORD_RADIUS = 10.0  # cells
 
 
-def coordinated(env: SwarmEnv, weight: float = 1.0, radius: float = 10.0) -> Policy:
+def coordinated(env: SwarmEnv, weight: float = COORD_WEIGHT, radius: float = COORD_RADIUS) -> Policy:
     """coord-greedy-k: each agent takes the frontier cluster of least ``goal_dist + weight *
     repulsion``, the repulsion from the teammates in its table (``AgentState.mates``, what
-    ``EnvConfig.sharing`` told it; ``repulsion``); ``GREEDY`` at a dead end. With no teammate
+    ``EnvConfig.sharing`` told it; ``teammates.repulsion``); ``GREEDY`` at a dead end. With no teammate
     known (SPEC's sharing, or one agent) it is the nearest frontier cluster."""
 
     def policy(obs: jax.Array, state: EnvState) -> jax.Array:
@@ -103,7 +100,7 @@ def coordinated(env: SwarmEnv, weight: float = 1.0, radius: float = 10.0) -> Pol
         agents = state.agents
         k = agents.pos.shape[0]
         known = (agents.mates_turn >= 0) & ~jnp.eye(k, dtype=bool)  # [k, k]: teammates told of
-        push = jax.vmap(repulsion, in_axes=(0, 0, 0, None))(plan.goal, agents.mates, known, radius)
+        push = jax.vmap(teammates.repulsion, in_axes=(0, 0, 0, None))(plan.goal, agents.mates, known, radius)
         score = jnp.where(plan.frontier, plan.goal_dist.astype(jnp.float32) + weight * push, jnp.inf)
         return masked_argmax(-score, plan.frontier, GREEDY)
 

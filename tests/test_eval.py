@@ -44,8 +44,10 @@ def test_run_writes_results_figures_and_renders(small_run):
     assert payload["complete"] and list(payload["results"]) == ["15"]
     assert payload["args"]["time_repeats"] == 2
     systems = payload["results"]["15"]
-    paper = ["greedy-1", "rl-1", "greedy-k", "MARS-k"]
+    paper = ["greedy-1", "rl-1", "greedy-k", "MARS-k", "MARS-k-alone"]
     assert list(systems) == [*paper, "coord-greedy-k", *evaluation.BASELINES, "oracle-1"]
+    assert payload["swarm_model"]["path"] == "checkpoints/swarm"  # MARS-k's model (the default)
+    assert payload["args"]["sharing"] == "intents"  # the swarm model's option, which MARS-k plays
     for res in systems.values():
         for metric in (*evaluation.METRICS, "time_per_maze_s", "time_vs_greedy_1"):
             assert np.isfinite(res["metrics"][metric]["mean"]), metric
@@ -85,7 +87,7 @@ def test_run_writes_results_figures_and_renders(small_run):
     )  # unlimited range: equal (maps always merged)
     assert eval_cli.json_number(float("inf")) == "inf" and eval_cli.json_number(2.5) == 2.5  # strict JSON
     assert not list((out / "render").glob("L15_oracle-1_*"))  # the teacher is not rendered
-    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1"):
+    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1", "MARS-1-alone"):
         gif = Image.open(out / "render" / f"L15_{name}_0.gif")
         assert gif.format == "GIF" and gif.n_frames >= 1 and gif.size[1] == 15 * 3 + 14
         assert Image.open(out / "render" / f"L15_{name}_0.png").format == "PNG"
@@ -94,7 +96,7 @@ def test_run_writes_results_figures_and_renders(small_run):
 def test_k1_systems_equal_the_single_agent_ones(small_run):
     _, out = small_run
     systems = json.loads((out / "results.json").read_text())["results"]["15"]
-    for one, many in (("greedy-1", "greedy-k"), ("rl-1", "MARS-k")):
+    for one, many in (("greedy-1", "greedy-k"), ("rl-1", "MARS-k-alone")):
         for metric in evaluation.METRICS:
             assert systems[one]["metrics"][metric] == systems[many]["metrics"][metric], (one, metric)
 
@@ -234,6 +236,18 @@ CASES = {
     "not an int": (["--episodes", "many"], "invalid int value"),
     "missing checkpoint": (["--checkpoint", "{tmp}/nowhere"], "model directory not found"),
     "corrupt checkpoint": (["--checkpoint", "{bad}"], "is corrupt"),
+    "missing swarm checkpoint": (
+        ["--swarm-checkpoint", "{tmp}/nowhere"],
+        "--swarm-checkpoint: model directory not found",
+    ),
+    "a single-agent model as the swarm's": (
+        ["--swarm-checkpoint", str(MODEL)],
+        "not a swarm model: it was trained with 1 agent",
+    ),
+    "another sharing than the swarm model's": (
+        ["--sharing", "radio"],
+        "the swarm model was trained with sharing 'intents', not 'radio'",
+    ),
     "output exists": (["--out", "{existing}"], "exists and is not empty; pass --overwrite"),
     "output is a file": (["--out", "{file}"], "is a file"),
 }
@@ -281,7 +295,8 @@ def test_systems_evaluate_in_the_models_world():
     assert params.loop_fraction == 0.3 and params.coverage == 0.5
     registry = evaluation.systems(3, sweep=(2,))
     assert [s.name for s in registry] == [*evaluation.SYSTEMS, *evaluation.BASELINES, "MARS-2"]
-    assert [s.label for s in registry[:4]] == ["greedy-1", "rl-1", "greedy-3", "MARS-3"]
+    assert [s.label for s in registry[:5]] == ["greedy-1", "rl-1", "greedy-3", "MARS-3", "MARS-3-alone"]
+    assert [s.model for s in registry[:5]] == ["single", "single", "single", "swarm", "single"]
     net_params = cfg.init_params(jax.random.key(0))
     for system in registry:
         env, policy = system.build(cfg, net_params, 16, {"stop": "own"})

@@ -155,11 +155,15 @@ def test_replay_forms_round_trip(kind, visited_states):
         obs = jnp.asarray(feats[:8])
     elif kind == "distance":
         obs = jnp.asarray(dist[:8])
+    elif kind == "team":  # two agents that hear each other
+        team_env = SwarmEnv(size=SIZE, num_agents=2, observation="team", sharing="radio")
+        obs = team_env.observe(team_env.new_maze(jax.random.key(3), team_env.default_params))
+        assert float(obs[..., -1].min()) == 1.0  # each knows its teammate
     else:
         obs = jax.vmap(ExplorationEnv(size=SIZE).observe)(_state(states, slice(0, 8)))[:, 0]
     stored = observations.compact(kind, obs)
     back = observations.expand(kind, stored)
-    if kind == "features":  # float16: a relative error below 1e-3
+    if kind in ("features", "team"):  # float16: a relative error below 1e-3
         assert stored["features"].dtype == jnp.float16
         np.testing.assert_allclose(back, obs, rtol=1e-3, atol=1e-3)
     else:  # exact
@@ -168,7 +172,12 @@ def test_replay_forms_round_trip(kind, visited_states):
     nbytes = sum(x[0].nbytes for x in jax.tree_util.tree_leaves(stored))
     assert (
         nbytes
-        == {"map": 507, "distance": 507 + 45 * 45, "features": 25 * observations.NUM_FEATURES * 2}[kind]
+        == {
+            "map": 507,
+            "distance": 507 + 45 * 45,
+            "features": 25 * observations.NUM_FEATURES * 2,
+            "team": 25 * (observations.NUM_FEATURES + 4) * 2,
+        }[kind]
     )
 
 

@@ -102,7 +102,7 @@ def test_coordinated_choice_on_a_hand_made_plan():
     act = lambda w, s: np.asarray(policies.coordinated(env, w, 10.0)(None, s))  # noqa: E731
     assert act(1.0, state(True))[0] == 13
     assert act(1.0, state(False))[0] == 11 and act(0.0, state(True))[0] == 11
-    push = policies.repulsion(plan.goal[0], pos, jnp.array([False, True]), 10.0)
+    push = teammates.repulsion(plan.goal[0], pos, jnp.array([False, True]), 10.0)
     assert float(push[11]) == pytest.approx(7.0) and float(push[13]) == 0.0
     dead = SimpleNamespace(
         plan=jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), _plan([], [], [])),

@@ -126,6 +126,7 @@ def _bad(tmp_path, tiny_config):
         ("resume_nothing", "no run to continue"),
         ("too_many_devices", "--devices: devices must be between 1 and"),
         ("corrupt_checkpoint", "is unreadable"),
+        ("swarm_of_one", "sharing 'intents' is a swarm's: num_agents must be at least 2, got 1"),
     ],
 )
 def test_bad_input_one_line_exit_2(case, message, tmp_path, tiny_config, capsys):
@@ -145,6 +146,13 @@ def test_bad_input_one_line_exit_2(case, message, tmp_path, tiny_config, capsys)
         "resume_nothing": ["--config", tiny_config, "--run-dir", tmp_path / "empty", "--resume"],
         "too_many_devices": [*run, "--devices", 64],
         "corrupt_checkpoint": ["--run-dir", _corrupt_run(tmp_path, tiny_config), "--resume"],
+        "swarm_of_one": [
+            "--config",
+            ROOT / "configs" / "swarm.yaml",
+            "--run-dir",
+            tmp_path / "new",
+            "num_agents=1",
+        ],
     }[case]
     before = _snapshot(tmp_path / "corrupt")
     capsys.readouterr()
