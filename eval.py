@@ -339,6 +339,11 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         checked = check_args(args)
         cfg, net_params, meta = load_checkpoint(args.checkpoint)
+        if cfg.swarm:
+            raise UsageError(
+                f"--checkpoint {args.checkpoint} holds a swarm model ({cfg.num_agents} agents); "
+                "it is the single-agent model's flag (pass a swarm model as --swarm-checkpoint)"
+            )
         swarm_cfg, swarm_params, swarm_meta = load_swarm_checkpoint(args)
     except UsageError as e:
         return fail("eval.py", e)
@@ -359,6 +364,7 @@ def evaluate(
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     swarm = swarm or (cfg, net_params, meta)
+    args.sharing = args.sharing or (swarm[0].sharing if swarm[0].swarm else "intents")
     run = EvalRun(args, out, cfg, net_params, run_header(args, meta, swarm[2]), swarm=swarm[:2])
     if checked["devices"] > 1:
         from mars_jax import sharding

@@ -50,7 +50,10 @@ def run_behaviour(cfg, net_params, size, ks, stop, ranges, key, episodes, log):
     out = {}
     params0 = evaluation.eval_params(cfg, max_rounds=40 * size)
     for name, k in itertools.product(("greedy-k", "MARS-k"), ks):
-        system = {s.name: s for s in evaluation.systems(k, baselines=False)}[name]
+        # MARS-k here is the paper's system: the single-agent model in k agents (MARS-k-alone)
+        system = {s.name: s for s in evaluation.systems(k, baselines=False)}[
+            name.replace("MARS-k", "MARS-k-alone")
+        ]
         env, policy = system.build(cfg, net_params, size, {"stop": stop})
         states = rollout.new_mazes(env, key, episodes, params0)
         run = jax.jit(lambda s, p, env=env, policy=policy: rollout.rollout(env, s, p, policy))

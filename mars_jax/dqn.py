@@ -39,7 +39,7 @@ from jax.sharding import Mesh
 
 from mars_jax import observations, planners, policies, replay, sharding, swarm_mdp
 from mars_jax.config import BOOTSTRAPS, Q_NETWORKS, DQNConfig, check_config
-from mars_jax.env import ExplorationEnv, SwarmEnv
+from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv
 from mars_jax.types import EnvParams, EnvState, StepInfo
 
 __all__ = ["BOOTSTRAPS", "Q_NETWORKS", "DQNConfig", "check_config"]  # their home is mars_jax.config
@@ -330,8 +330,14 @@ def make_init(config: DQNConfig) -> Callable[[jax.Array], RunnerState]:
         # Staggered round counters: the first mazes are truncated at different times, so the
         # envs do not all restart together (a batch of identical maze ages skews the buffer).
         if config.stagger:
-            offset = jax.random.randint(k_stagger, (n,), 0, config.max_rounds)
-            env_state = env_state.replace(round=offset.astype(jnp.int32))
+            offset = jax.random.randint(k_stagger, (n,), 0, config.max_rounds).astype(jnp.int32)
+            env_state = env_state.replace(round=offset)
+            if config.swarm:  # the teammates' tables are stamped at the staggered start, and seen so
+                a = env_state.agents
+                start = (offset * config.num_agents)[:, None, None]
+                turn = jnp.where(a.mates_turn >= 0, start, -1).astype(jnp.int32)
+                env_state = env_state.replace(agents=a.replace(mates_turn=turn))
+                obs = jax.vmap(env.observe)(env_state)
         example = _one_step_example(config)
         return RunnerState(
             params=params,
@@ -457,8 +463,12 @@ def make_iteration(
         eps = eps_fn(rs.env_steps)
         action, best = select_actions(config, q, plan.frontier, plan.feasible, eps, keys[1:5])
         now = flat(jax.vmap(expert)(_expand(config, rs.obs), rs.env_state))
+        # At a dead end the stored action is the own cluster (a state of one action), and the
+        # env is asked for the greedy planner as in evaluation (``GREEDY``): a rendez-vous
+        # earlier in the round may have given the agent a frontier, and then it takes greedy's.
+        played = jnp.where(plan.dead_end, GREEDY, action)
         obs, env_state, rec = jax.vmap(swarm_step, in_axes=(0, 0, None))(
-            rs.env_state, action.reshape(n, k), rs.env_params
+            rs.env_state, played.reshape(n, k), rs.env_params
         )
         end = jnp.repeat(rec.terminated | rec.truncated, k)
         one_step = replay.Transition(

@@ -327,3 +327,29 @@ def test_coordination_sweep_rows_and_bad_input(tmp_path):
         (["--model", str(tmp_path / "none")], "is not a model directory"),
     ]
     _refuses(coordination.main, cases, tmp_path)
+
+
+def test_swarm_seeds_groups_seeds_and_checks_the_bar_by_hand(tmp_path):
+    import pytest
+
+    from benchmarks import swarm_seeds
+
+    assert swarm_seeds.group_of("demo-s12") == "demo" and swarm_seeds.group_of("nodemo") == "nodemo"
+    rows = {
+        "demo-s0": {"steps_vs_greedy": 0.86, "makespan_vs_greedy": 0.85},
+        "demo-s1": {"steps_vs_greedy": 0.88, "makespan_vs_greedy": 0.87},
+        "nodemo-s0": {"steps_vs_greedy": 0.80, "makespan_vs_greedy": 0.95},
+    }
+    coord = {"steps_vs_greedy": 0.9, "makespan_vs_greedy": 0.9}
+    g = swarm_seeds.groups(rows, list(rows), coord)
+    assert g["demo"]["seeds"] == ["demo-s0", "demo-s1"] and g["demo"]["meets_bar"]
+    assert g["demo"]["steps_vs_greedy"]["mean"] == pytest.approx(0.87)
+    assert g["demo"]["steps_vs_greedy"]["sd"] == pytest.approx(np.std([0.86, 0.88], ddof=1))
+    assert not g["nodemo"]["meets_bar"] and g["nodemo"]["makespan_vs_greedy"]["sd"] == 0.0  # makespan 0.95
+    with pytest.raises(SystemExit, match="name=path pairs"):
+        swarm_seeds.parse_models("runs/swarm-s0/model")
+    with pytest.raises(SystemExit, match="not a swarm model"):
+        swarm_seeds.main(
+            ["--models", "a=checkpoints/default", "--sizes", "15", "--out", str(tmp_path / "x.json")]
+        )
+    assert not (tmp_path / "x.json").exists()

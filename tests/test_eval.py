@@ -244,6 +244,10 @@ CASES = {
         ["--swarm-checkpoint", str(MODEL)],
         "not a swarm model: it was trained with 1 agent",
     ),
+    "a swarm model as the single-agent one": (
+        ["--checkpoint", str(ROOT / "checkpoints" / "swarm")],
+        "holds a swarm model (5 agents); it is the single-agent model's flag",
+    ),
     "another sharing than the swarm model's": (
         ["--sharing", "radio"],
         "the swarm model was trained with sharing 'intents', not 'radio'",
