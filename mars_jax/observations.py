@@ -209,6 +209,26 @@ class Kind:
     needs_team: bool = False
 
 
+def _per_cluster(name: str, shape: Callable, observe: Callable, needs_team: bool = False) -> Kind:
+    """A kind of float32 rows per cluster in [-1, 1], its own network input, stored as float16
+    (a relative error below 1e-3): ``"features"`` and ``"team"``."""
+    return Kind(
+        name=name,
+        dtype=jnp.dtype(jnp.float32),
+        bounds=(-1.0, 1.0),
+        input_bounds=(-1.0, 1.0),
+        needs_plan=True,
+        needs_team=needs_team,
+        spatial=False,
+        shape=shape,
+        input_shape=shape,
+        observe=observe,
+        network_input=lambda obs, path_bound: obs,
+        compact=lambda obs: {"features": obs.astype(jnp.float16)},
+        expand=lambda stored: stored["features"].astype(jnp.float32),
+    )
+
+
 KIND: dict[str, Kind] = {
     "map": Kind(
         name="map",
@@ -240,35 +260,8 @@ KIND: dict[str, Kind] = {
             [replay.unpack(stored["codes"]).astype(jnp.uint8), stored["dist"]], axis=-1
         ),
     ),
-    "features": Kind(
-        name="features",
-        dtype=jnp.dtype(jnp.float32),
-        bounds=(-1.0, 1.0),
-        input_bounds=(-1.0, 1.0),
-        needs_plan=True,
-        spatial=False,
-        shape=_cluster_shape,
-        input_shape=_cluster_shape,
-        observe=_features_view,
-        network_input=lambda obs, path_bound: obs,
-        compact=lambda obs: {"features": obs.astype(jnp.float16)},  # a relative error below 1e-3
-        expand=lambda stored: stored["features"].astype(jnp.float32),
-    ),
-    "team": Kind(
-        name="team",
-        dtype=jnp.dtype(jnp.float32),
-        bounds=(-1.0, 1.0),
-        input_bounds=(-1.0, 1.0),
-        needs_plan=True,
-        needs_team=True,
-        spatial=False,
-        shape=_team_shape,
-        input_shape=_team_shape,
-        observe=team_features,
-        network_input=lambda obs, path_bound: obs,
-        compact=lambda obs: {"features": obs.astype(jnp.float16)},
-        expand=lambda stored: stored["features"].astype(jnp.float32),
-    ),
+    "features": _per_cluster("features", _cluster_shape, _features_view),
+    "team": _per_cluster("team", _team_shape, team_features, needs_team=True),
 }
 assert tuple(KIND) == KINDS, "kinds.KINDS names every record of KIND"
 
