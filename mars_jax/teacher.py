@@ -43,6 +43,13 @@ def _repeat(tree, times: int):
 def greedy_return(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: int, done: jax.Array):
     """float32[n]: the Eq. 1 reward greedy-k earns from ``states`` (stacked over n envs) in at
     most ``horizon`` rounds, none where ``done`` (bool[n]) or once a maze ends."""
+    return greedy_finish(env, states, params, horizon, done)[1]
+
+
+def greedy_finish(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: int, done: jax.Array):
+    """(states, reward float32[n]): ``states`` (stacked over n envs) after greedy-k's next
+    ``horizon`` rounds or the end of each maze (untouched where ``done``, bool[n]), and the
+    swarm's Eq. 1 reward over them."""
     k = env.cfg.num_agents
     greedy = jnp.full((k,), GREEDY, jnp.int32)
 
@@ -61,7 +68,8 @@ def greedy_return(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: i
         return s, total + jnp.where(finished, 0.0, r), finished | ended, t + 1
 
     init = (states.replace(plan=None), jnp.zeros(done.shape, jnp.float32), done, jnp.int32(0))
-    return jax.lax.while_loop(cond, body, init)[1]
+    final, total, _, _ = jax.lax.while_loop(cond, body, init)
+    return final, total
 
 
 def action_values(env: SwarmEnv, states: EnvState, params: EnvParams, horizon: int = FULL) -> jax.Array:
@@ -142,4 +150,81 @@ def oracle(env: SwarmEnv, params: EnvParams, horizon: int = FULL):
         return choose(plans, values)[:, None]
 
     policy.batched = True  # called on the whole batch (``rollout``), not per env
+    return policy
+
+
+# The swarm teacher (issue 23's probe): the clairvoyant one-agent-at-a-time improvement of greedy-k.
+
+OBJECTIVES = ("steps", "makespan", "both")
+
+
+def swarm_cost(steps: jax.Array, objective: str) -> jax.Array:
+    """float32[n]: the cost of finished swarms of per-agent steps ``steps`` int32[n, k]: the
+    total steps, the makespan (the most steps an agent walked), or ``both`` (the mean steps per
+    agent plus the makespan: either one halved halves the other's weight in the sum)."""
+    total = steps.sum(-1).astype(jnp.float32)
+    makespan = steps.max(-1).astype(jnp.float32)
+    if objective == "steps":
+        return total
+    if objective == "makespan":
+        return makespan
+    if objective == "both":
+        return total / steps.shape[-1] + makespan
+    raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+
+
+def swarm_candidates(plans: LocalPlan, m: int) -> jax.Array:
+    """int32[n, 1 + m]: an agent's options (plans with leaves [n, ...]): ``GREEDY`` first (the
+    base policy's own choice, so that ties keep it), then its ``m`` nearest frontier clusters."""
+    greedy = jnp.full(plans.goal_dist.shape[:1] + (1,), GREEDY, jnp.int32)
+    return jnp.concatenate([greedy, nearest_frontier(plans, m)], axis=1)
+
+
+def swarm_choice(
+    env: SwarmEnv,
+    states: EnvState,
+    params: EnvParams,
+    m: int = 4,
+    objective: str = "both",
+    horizon: int = FULL,
+) -> jax.Array:
+    """int32[n, k]: the swarm teacher's joint action for ``states`` (k agents, stacked over n
+    envs, carrying their round's plans).
+
+    One agent at a time (agent 0 first): each of its options (``swarm_candidates``) is played
+    in this round with the agents before it on their chosen actions and those after it on
+    ``GREEDY``, then greedy-k finishes the maze on the ground truth (``horizon`` rounds, to the
+    end with ``FULL``); the option of the least ``swarm_cost`` is kept (greedy's on ties). So
+    every agent's pick never costs more than greedy's in the finished maze given the picks
+    before it, and the joint action never more than greedy-k's (the multi-agent rollout of
+    Bertsekas, 2020). Cost: k * (1 + m) look-aheads per env and round."""
+    swarm_cost(jnp.zeros((1, 1), jnp.int32), objective)  # the objective's check, at trace time
+    n, k = states.round.shape[0], env.cfg.num_agents
+    c = 1 + m
+
+    def first(s, joint):
+        s, _, term, trunc = env.play_round(s, joint, params)
+        return s, term | trunc
+
+    def pick(j, actions):
+        plans = jax.tree_util.tree_map(lambda x: x[:, j], states.plan)
+        options = swarm_candidates(plans, m)  # [n, c]
+        joint = jnp.repeat(actions, c, axis=0).at[:, j].set(options.reshape(-1))
+        after, ended = jax.vmap(first)(_repeat(states, c), joint)
+        final, _ = greedy_finish(env, after, params, horizon, ended)
+        cost = swarm_cost(final.metrics.steps, objective).reshape(n, c)
+        best = jnp.argmin(cost, axis=1)  # the first of the least: GREEDY on ties
+        return actions.at[:, j].set(jnp.take_along_axis(options, best[:, None], axis=1)[:, 0])
+
+    return jax.lax.fori_loop(0, k, pick, jnp.full((n, k), GREEDY, jnp.int32))
+
+
+def swarm_oracle(env: SwarmEnv, params: EnvParams, m: int = 4, objective: str = "both", horizon: int = FULL):
+    """``swarm_choice`` as a batched policy for ``rollout.rollout`` (``policy(obs [n, k, ...],
+    states [n]) -> int32[n, k]``)."""
+
+    def policy(obs: jax.Array, states: EnvState) -> jax.Array:
+        return swarm_choice(env, states, params, m, objective, horizon)
+
+    policy.batched = True
     return policy

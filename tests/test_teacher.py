@@ -133,3 +133,36 @@ def test_choose_takes_the_best_frontier_cluster_and_greedy_on_ties():
     )
     plans = _plans(frontier, [1, 3, 4, 1], [False, False, False, True])
     np.testing.assert_array_equal(np.asarray(teacher.choose(plans, values)), [3, 3, 1, GREEDY])
+
+
+def test_swarm_cost_by_hand():
+    steps = jnp.array([[3, 9, 6], [4, 4, 4]], jnp.int32)
+    np.testing.assert_array_equal(teacher.swarm_cost(steps, "steps"), [18.0, 12.0])
+    np.testing.assert_array_equal(teacher.swarm_cost(steps, "makespan"), [9.0, 4.0])
+    np.testing.assert_array_equal(teacher.swarm_cost(steps, "both"), [15.0, 8.0])  # 18 / 3 + 9, 12 / 3 + 4
+    with pytest.raises(ValueError, match="objective must be one of"):
+        teacher.swarm_cost(steps, "reward")
+
+
+def test_swarm_candidates_put_greedy_first():
+    plans = LocalPlan(*[None] * len(LocalPlan._fields))._replace(
+        frontier=jnp.array([[True, False, True, True]]),
+        goal_dist=jnp.array([[5, 1, 2, 9]], jnp.int32),
+        greedy_action=jnp.array([2], jnp.int32),
+    )
+    np.testing.assert_array_equal(teacher.swarm_candidates(plans, 2), [[GREEDY, 2, 0]])
+
+
+def test_swarm_oracle_never_walks_more_than_greedy_k():
+    """The one-agent-at-a-time rollout of greedy-k on the truth (objective: total steps) ends
+    every maze in at most greedy-k's total steps (Bertsekas's cost improvement, deterministic
+    env), and in fewer on some."""
+    env = SwarmEnv(size=SIZE, num_agents=2)
+    params = env.default_params.replace(max_rounds=200)
+    states = rollout.new_mazes(env, jax.random.key(31), 3, params)
+    greedy = jax.jit(lambda s: rollout.rollout(env, s, params))(states)
+    oracle = teacher.swarm_oracle(env, params, m=2, objective="steps")
+    taught = jax.jit(lambda s: rollout.rollout(env, s, params, oracle))(states)
+    assert np.asarray(taught["terminated"]).all()
+    steps, base = np.asarray(taught["steps"]), np.asarray(greedy["steps"])
+    assert (steps <= base).all() and (steps < base).any(), (steps, base)
