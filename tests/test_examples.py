@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
+import ippo  # noqa: E402
 import ppo  # noqa: E402
 
 
@@ -101,3 +102,44 @@ def test_clipped_ppo_loss_by_hand():
     assert float(critic) == pytest.approx(0.5 * (0.64 + 0.01) / 2, rel=1e-5)
     assert float(entropy) == pytest.approx(np.log(2), rel=1e-5)
     assert float(loss) == pytest.approx(-0.2 + 0.5 * 0.1625 - 0.01 * np.log(2), rel=1e-5)
+
+
+def test_ippo_updates_change_the_shared_policy_with_finite_losses():
+    """examples/ippo.py: three IPPO updates at 15x15 (k = 3, 4 envs) through JaxMARLSwarm."""
+    pytest.importorskip("jaxmarl")
+    import jax
+
+    config = ippo.IPPOConfig(num_agents=3, num_envs=4, num_steps=8, total_steps=3 * 96, update_epochs=2)
+    init, update, _ = ippo.make_train(config)
+    runner = jax.jit(init)(jax.random.key(0))
+    obs = ippo.batchify(runner.obs, [f"agent_{i}" for i in range(3)], config.num_actors)
+    before, _ = ippo.ActorCritic(config.hidden).apply(runner.train_state[0], obs)
+    runner, m = jax.jit(lambda r: jax.lax.scan(update, r, None, 3))(runner)
+    after, _ = ippo.ActorCritic(config.hidden).apply(runner.train_state[0], obs)
+    assert int(runner.update) == 3 and list(np.asarray(m["env_steps"])) == [96, 192, 288]
+    for name in ("loss", "entropy", "reward_per_step", "episode_return"):
+        assert np.isfinite(np.asarray(m[name])).all(), name
+    assert float(np.abs(np.asarray(after - before)).max()) > 1e-4  # the shared policy moved
+    assert float(np.asarray(m["episodes"]).sum()) > 0  # mazes ended (and were reset)
+
+
+def test_ippo_batchify_is_agent_major_and_unbatchify_inverts_it():
+    import jax.numpy as jnp
+
+    agents = ["agent_0", "agent_1"]
+    x = {"agent_0": jnp.array([[0, 1], [2, 3], [4, 5]]), "agent_1": jnp.array([[6, 7], [8, 9], [10, 11]])}
+    rows = ippo.batchify(x, agents, 6)
+    np.testing.assert_array_equal(rows, np.arange(12).reshape(6, 2))  # agent_0's envs first
+    back = ippo.unbatchify(rows, agents, 3)
+    for a in agents:
+        np.testing.assert_array_equal(back[a], x[a])
+
+
+def test_ippo_refuses_bad_flags(tmp_path, capsys):
+    assert ippo.main(["--num-agents", "1", "--out", str(tmp_path / "a")]) == 2
+    assert "--num-agents must be >= 2" in capsys.readouterr().err
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "eval.json").write_text("{}")
+    assert ippo.main(["--out", str(tmp_path / "b")]) == 2
+    assert "holds results" in capsys.readouterr().err
+    assert (tmp_path / "b" / "eval.json").read_text() == "{}"
