@@ -64,7 +64,7 @@ class IPPOConfig:
     hidden: int = 64
     observation: str = "team"
     sharing: str = "intents"
-    max_rounds: int = 400
+    max_rounds: int = 600  # a maze's round limit (main: 40 x size, eval.py's)
 
     @property
     def num_actors(self) -> int:
@@ -126,7 +126,9 @@ class Transition(NamedTuple):
 def gae(traj: Transition, last_value: jax.Array, gamma: float, gae_lambda: float, reward_scale: float):
     """JaxMARL IPPO's advantages and value targets, float32[T, NUM_ACTORS]: ``done`` (the maze
     ended, the next observation a new maze's) cuts the bootstrap; ``last_value`` is V of the
-    observation after the rollout."""
+    observation after the rollout. As in JaxMARL's IPPO a truncation (the round limit, 40 L
+    rounds: rare once the policy explores) is treated as an end; ``examples/ppo.py`` shows the
+    bootstrap from the final observation that keeps them apart."""
 
     def body(carry, t):
         advantage, next_value = carry
@@ -367,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
         num_envs=args.num_envs,
         num_steps=args.num_steps,
         total_steps=int(args.total_steps),
+        max_rounds=40 * args.size,
     )
     out.mkdir(parents=True, exist_ok=True)
     init, update, _ = make_train(config)

@@ -353,3 +353,22 @@ def test_swarm_seeds_groups_seeds_and_checks_the_bar_by_hand(tmp_path):
             ["--models", "a=checkpoints/default", "--sizes", "15", "--out", str(tmp_path / "x.json")]
         )
     assert not (tmp_path / "x.json").exists()
+
+
+def test_swarm_teacher_benchmarks_refuse_bad_input(tmp_path):
+    import pytest
+
+    from benchmarks import swarm_teacher, swarm_teacher_probe
+
+    out = tmp_path / "t.json"
+    with pytest.raises(SystemExit, match="--objectives takes steps, makespan, both"):
+        swarm_teacher.main(["--objectives", "reward", "--out", str(out)])
+    with pytest.raises(SystemExit, match="--agents at least 2"):
+        swarm_teacher.main(["--agents", "1", "--out", str(out)])
+    with pytest.raises(SystemExit, match="model directory not found"):
+        swarm_teacher.main(["--model", str(tmp_path / "none"), "--out", str(out)])
+    with pytest.raises(SystemExit, match="--objective takes"):
+        swarm_teacher_probe.main(["--objective", "x", "--out", str(out)])
+    with pytest.raises(SystemExit, match="must be positive"):
+        swarm_teacher_probe.main(["--mazes", "0", "--out", str(out)])
+    assert not out.exists()
