@@ -23,12 +23,13 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mars_jax import batching
 from mars_jax.maps import crop
 
 UNREACHABLE = -1
-_ONES = jnp.uint32(0xFFFFFFFF)
+_ONES = np.uint32(0xFFFFFFFF)  # NumPy: a module constant must not start the JAX backend
 # The local searches' distance fields (``local_distances``, ``local_distances_lattice``): two
 # bytes a cell halve the memory traffic of building and reading them. Paths inside a box of
 # S x S cells have fewer than S * S steps, so a bound past that changes nothing.
