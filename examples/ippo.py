@@ -373,7 +373,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     out.mkdir(parents=True, exist_ok=True)
     init, update, _ = make_train(config)
-    chunk = jax.jit(lambda r: jax.lax.scan(update, r, None, args.log_every))
+    chunks = {}  # updates per jitted chunk -> its compiled scan (the last chunk may be shorter)
+
+    def chunk(runner):
+        n = min(args.log_every, config.num_updates - int(runner.update))
+        if n not in chunks:
+            chunks[n] = jax.jit(lambda r: jax.lax.scan(update, r, None, n))
+        return chunks[n](runner)
+
     key, k_eval = jax.random.split(jax.random.key(args.seed))
     runner = jax.jit(init)(key)
     rows, start = [], time.perf_counter()
