@@ -31,7 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-from mars_jax import cli
+from mars_jax import cli, distributed
 from mars_jax.cli import EXIT_INTERRUPTED, Parser, UsageError, fail
 from mars_jax.readings import READING_HELP, READINGS, SHARING, SHARING_HELP, SPEC_READINGS
 
@@ -112,7 +112,12 @@ def build_parser() -> Parser:
         "decision), the best kept; not rendered",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (one line per system)")
-    p.add_argument("--devices", type=int, help="devices to spread the episodes over (default: all JAX sees)")
+    p.add_argument(
+        "--devices",
+        type=int,
+        help="devices to spread the episodes over (default: all JAX sees; --distributed: this process's)",
+    )
+    distributed.add_arguments(p, "each plays its share of the mazes, process 0 writes")
     return p
 
 
@@ -150,14 +155,16 @@ def check_args(args: argparse.Namespace) -> dict:
         raise UsageError(f"output directory {out} exists and is not empty; pass --overwrite to replace it")
     import jax
 
-    available = len(jax.devices())
+    available = len(jax.local_devices())
     devices = available if args.devices is None else args.devices
     if not 1 <= devices <= available:
         raise UsageError(f"--devices must be between 1 and {available} (the devices JAX sees), got {devices}")
-    if args.episodes % devices:
-        raise UsageError(
-            f"--episodes ({args.episodes}) must be divisible by the number of devices ({devices})"
-        )
+    processes = jax.process_count()
+    if args.episodes % (devices * processes):
+        where = f"devices ({devices})"
+        if processes > 1:
+            where = f"devices ({devices}) times processes ({processes})"
+        raise UsageError(f"--episodes ({args.episodes}) must be divisible by the number of {where}")
     return {
         "sizes": sizes,
         "sweep": sweep,
@@ -335,8 +342,13 @@ def render_system(
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cluster = None
     try:
         args = build_parser().parse_args(argv)
+        cluster, supervised = distributed.start("eval.py", str(Path(__file__).resolve()), argv, args)
+        if supervised is not None:
+            return supervised
         checked = check_args(args)
         cfg, net_params, meta = load_checkpoint(args.checkpoint)
         if cfg.swarm:
@@ -346,9 +358,15 @@ def main(argv: list[str] | None = None) -> int:
             )
         swarm_cfg, swarm_params, swarm_meta = load_swarm_checkpoint(args)
     except UsageError as e:
-        return fail("eval.py", e)
+        return distributed.finish(fail("eval.py", e), cluster)
     args.sharing = args.sharing or swarm_cfg.sharing
-    return evaluate(args, checked, cfg, net_params, meta, (swarm_cfg, swarm_params, swarm_meta))
+    try:
+        code = evaluate(args, checked, cfg, net_params, meta, (swarm_cfg, swarm_params, swarm_meta))
+    except Exception as e:
+        if cluster is None or not distributed.is_peer_failure(e):
+            raise
+        code = distributed.peer_lost("eval.py", cluster, distributed.first_line(e))
+    return distributed.finish(code, cluster)
 
 
 def evaluate(
@@ -360,23 +378,26 @@ def evaluate(
     from tqdm import tqdm
 
     out: Path = checked["out"]
-    if out.exists() and args.overwrite:
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    primary = distributed.is_primary()  # process 0 of a --distributed run writes; the rest play
+    distributed.barrier("arguments checked")  # every process checked --out before it is written
+    if primary:
+        if out.exists() and args.overwrite:
+            shutil.rmtree(out)
+        out.mkdir(parents=True, exist_ok=True)
     swarm = swarm or (cfg, net_params, meta)
     args.sharing = args.sharing or (swarm[0].sharing if swarm[0].swarm else "intents")
     run = EvalRun(args, out, cfg, net_params, run_header(args, meta, swarm[2]), swarm=swarm[:2])
     if checked["devices"] > 1:
         from mars_jax import sharding
 
-        run.mesh = sharding.make_mesh(checked["devices"])
+        run.mesh = sharding.make_mesh(checked["devices"], local=True)
     from mars_jax.evaluation import Coordination
 
     coord = Coordination(args.sharing, args.coord_weight, args.coord_radius)
     tasks = plan(
         checked["sizes"], args.agents, checked["sweep"], not args.no_baselines, checked["oracle"], coord
     )
-    bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress)
+    bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress or not primary)
     start = time.perf_counter()
     payload = run.payload
     try:
@@ -393,7 +414,8 @@ def evaluate(
         return EXIT_INTERRUPTED
     bar.close()
     payload["wall_s"] = time.perf_counter() - start
-    finish(payload, out, args.agents)
+    if primary:
+        finish(payload, out, args.agents)
     return 0
 
 
@@ -408,7 +430,8 @@ def run_header(args: argparse.Namespace, meta: dict, swarm_meta: dict | None = N
         "args": {name: json_number(v) for name, v in vars(args).items()},
         "model": {"path": args.checkpoint, "trained": meta},
         "swarm_model": {"path": getattr(args, "swarm_checkpoint", None), "trained": swarm_meta},
-        "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)",
+        "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)"
+        + (f" in {jax.process_count()} processes" if jax.process_count() > 1 else ""),
         "machine": f"{host.cpu_name()}, {os.cpu_count()} cores",
         "jax": jax.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M %Z"),
@@ -438,8 +461,9 @@ def run_system(run: EvalRun, size: int, system) -> None:
     )
     key = jax.random.fold_in(jax.random.key(args.seed), size)
     env, policy = system.build(*run.model(system), size, readings_of(args), params)
+    part = (jax.process_index(), jax.process_count()) if jax.process_count() > 1 else None
     metrics, seconds = evaluation.timed_rollout(
-        env, policy, key, args.episodes, params, run.mesh, args.time_repeats
+        env, policy, key, args.episodes, params, run.mesh, args.time_repeats, part
     )
     summary = {m: evaluation.summarise(metrics[m]) for m in evaluation.METRICS}
     summary |= evaluation.coverage_summary(metrics["coverage_makespan"], args.coverage)
@@ -461,6 +485,8 @@ def run_system(run: EvalRun, size: int, system) -> None:
         results[system.name] = entry
     if system.mars:  # a point of Fig. 4c (rl-1 is MARS with one agent)
         run.payload["k_sweep"].setdefault(str(size), {})[str(system.agents)] = entry
+    if not distributed.is_primary():
+        return
     write_results(run.out, run.payload)
     label = f"L={size} {system.label}"
     report_system(label, summary, entry, seconds, params.max_rounds, args.no_progress)

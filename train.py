@@ -20,6 +20,7 @@ import sys
 import time
 from pathlib import Path
 
+from mars_jax import distributed
 from mars_jax.cli import EXIT_DIVERGED, EXIT_INTERRUPTED, Parser, UsageError, fail
 
 
@@ -36,9 +37,7 @@ def build_parser() -> Parser:
     p.add_argument("--eval-episodes", type=int, default=32, help="mazes for the final report (0: none)")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
     p.add_argument("--devices", type=int, help="devices to spread the envs over (default: all JAX sees)")
-    p.add_argument(
-        "--distributed", action="store_true", help="multi-host: jax.distributed.initialize() first"
-    )
+    distributed.add_arguments(p, "each steps its share of the envs")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="override any config key")
     return p
 
@@ -229,8 +228,14 @@ def plot_learning_curve(run_dir: Path) -> Path | None:
 
 def devices_mesh(cfg, args):
     """The device mesh the envs are spread over, or None for one device (the plain program)."""
+    import jax
+
     from mars_jax import sharding
 
+    if args.distributed and args.devices not in (None, jax.device_count()):
+        raise UsageError(
+            f"--devices: a --distributed run uses every process's devices ({jax.device_count()})"
+        )
     try:
         mesh = sharding.make_mesh(args.devices)
         for name in ("num_envs", "batch_size"):
@@ -248,10 +253,11 @@ def restore_or_start(cfg, run_dir: Path, args, mesh):
 
     from mars_jax import checkpoint, dqn
 
-    if args.overwrite and run_dir.exists() and not args.resume:
+    if args.overwrite and run_dir.exists() and not args.resume and distributed.is_primary():
         import shutil
 
         shutil.rmtree(run_dir)
+    distributed.barrier("run directory ready")  # nobody writes into it before the rmtree
     state = dqn.jitted_init(cfg, mesh)(jax.random.key(cfg.seed))
     if not args.resume:
         return state, None, 0.0
@@ -312,17 +318,22 @@ class ModelSelector:
         )
 
     def __call__(self, state, row: dict) -> None:
-        """Validate ``state.params``, add the figures to ``row`` and export them if best."""
+        """Validate ``state.params``, add the figures to ``row`` and export them if best.
+
+        In a multi-process run every process validates the same mazes on its own devices (the
+        parameters fetched to the host: the same numbers everywhere, no communication) and
+        takes part in the export; only process 0 writes the files."""
         from mars_jax import checkpoint
 
-        v = self.validate(state.params)
+        v = self.validate(distributed.local_copy(state.params))
         row.update(val_ratio=v["val_ratio"], val_infeasible=v["val_infeasible"])
         score = v["val_ratio"] - (0.0 if v["val_infeasible"] < 0.05 else 10.0)
         if self.best is None or score > self.best["score"]:
             self.best = {"score": score, "iteration": int(state.iteration), **v}
             info = {**run_meta(state, row["wall_s"]), "validation": v}
             checkpoint.export_model(self.run_dir / "model", self.cfg, state.params, info)
-            self.best_file.write_text(json.dumps(self.best, indent=2) + "\n")
+            if distributed.is_primary():
+                self.best_file.write_text(json.dumps(self.best, indent=2) + "\n")
 
     def ship(self, state, wall: float):
         """Write model/ for the end of the run; returns the shipped parameters."""
@@ -331,11 +342,13 @@ class ModelSelector:
         model = self.run_dir / "model"
         if self.validate is None:
             checkpoint.export_model(model, self.cfg, state.params, run_meta(state, wall))
-            return state.params
+            return distributed.local_copy(state.params)
         # model/ holds the best validated parameters; record the whole run's cost there too
-        info = json.loads((model / checkpoint.MODEL_FILE).read_text())
-        info["run"] = run_meta(state, wall)
-        (model / checkpoint.MODEL_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        if distributed.is_primary():
+            info = json.loads((model / checkpoint.MODEL_FILE).read_text())
+            info["run"] = run_meta(state, wall)
+            (model / checkpoint.MODEL_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        distributed.barrier("model.json written")
         if self.cfg.swarm:
             k, b = self.cfg.num_agents, self.best
             print(
@@ -415,15 +428,21 @@ def run_loop(cfg, state, mesh, run_dir: Path, log, selector: ModelSelector, args
 
     total = cfg.num_iterations
     mngr = checkpoint.manager(run_dir / "checkpoints")
+    quiet = not distributed.is_primary()  # process 0 shows the progress of a multi-process run
     bar = tqdm(
-        total=total, initial=int(state.iteration), unit="it", dynamic_ncols=True, disable=args.no_progress
+        total=total,
+        initial=int(state.iteration),
+        unit="it",
+        dynamic_ncols=True,
+        disable=args.no_progress or quiet,
     )
     t_start = time.perf_counter()
     last_saved = int(state.iteration)
     postfix = {"ret": "-", "cov": "-"}  # per-maze numbers: the latest chunk in which mazes ended
     with Interrupt() as interrupt:
         try:
-            while int(state.iteration) < total and not interrupt.requested:
+            stop = False  # a Ctrl-C in any process stops every process after the same chunk
+            while int(state.iteration) < total and not stop:
                 n = min(cfg.log_every, total - int(state.iteration))
                 t0 = time.perf_counter()
                 state, metrics = dqn.jitted_run(cfg, n, mesh)(state)  # the last chunk may be shorter
@@ -436,15 +455,16 @@ def run_loop(cfg, state, mesh, run_dir: Path, log, selector: ModelSelector, args
                     selector(state, row)
                     postfix["val"] = f"{row['val_ratio']:.2f}"
                 log.write(row)
-                show_progress(bar, postfix, row, n, args.no_progress)
+                show_progress(bar, postfix, row, n, args.no_progress and not quiet)
                 if it - last_saved >= cfg.checkpoint_every or it >= total:
                     checkpoint.save_run(mngr, state)
                     last_saved = it
+                stop = distributed.any_process(interrupt.requested)
         finally:
             bar.close()
     if int(state.iteration) != last_saved:
         checkpoint.save_run(mngr, state)
-    return state, interrupt.requested, wall_before + time.perf_counter() - t_start
+    return state, stop, wall_before + time.perf_counter() - t_start
 
 
 def show_progress(bar, postfix: dict, row: dict, n: int, lines: bool) -> None:
@@ -495,31 +515,37 @@ def final_report(cfg, params, run_dir: Path, episodes: int) -> None:
     )
 
 
-def train(args) -> int:
+def train(args, cluster=None) -> int:
+    """One run; ``cluster`` (``mars_jax.distributed``) when this is one process of several, with
+    ``jax.distributed`` initialised: every process steps its share of the envs, process 0
+    writes the logs, the model and the report, and all of them write their shards of each
+    checkpoint (orbax)."""
     cfg, run_dir = resolve_config(args)
     cfg = check_run_dir(cfg, run_dir, args)
     if args.eval_episodes < 0:
         raise UsageError(f"--eval-episodes must be >= 0, got {args.eval_episodes}")
-
-    import jax
+    if args.distributed and cluster is None:
+        raise UsageError("--distributed: call train.main, which joins the cluster first")
 
     from mars_jax import config as config_lib
 
-    if args.distributed:
-        jax.distributed.initialize()  # the cluster's coordinator, process count and id (SLURM, env vars)
     mesh = devices_mesh(cfg, args)
     state, resume_from, wall_before = restore_or_start(cfg, run_dir, args, mesh)
+    primary = distributed.is_primary()
     run_dir.mkdir(parents=True, exist_ok=True)
-    config_lib.dump(cfg, run_dir / "config.yaml")
-    log = MetricsLog(run_dir, resume_from)
+    if primary:
+        config_lib.dump(cfg, run_dir / "config.yaml")
+    log = MetricsLog(run_dir, resume_from) if primary else NullLog()
     selector = ModelSelector(cfg, run_dir, args.resume)
+    where = f" (process {cluster.process_id} of {cluster.num_processes})" if cluster else ""
     print(
         f"training {cfg.num_envs} envs at {cfg.size}x{cfg.size}: {cfg.num_iterations:,} iterations, "
-        f"{cfg.num_iterations * cfg.steps_per_iter:,} env steps -> {run_dir}"
+        f"{cfg.num_iterations * cfg.steps_per_iter:,} env steps -> {run_dir}{where}"
     )
     state, interrupted, wall = run_loop(cfg, state, mesh, run_dir, log, selector, args, wall_before)
     log.close()
-    plot_learning_curve(run_dir)
+    if primary:
+        plot_learning_curve(run_dir)
     if interrupted:
         print(
             f"interrupted at iteration {int(state.iteration)}: checkpoint saved in "
@@ -527,6 +553,9 @@ def train(args) -> int:
         )
         return EXIT_INTERRUPTED
     params = selector.ship(state, wall)
+    if not primary:
+        print(f"done in {wall / 60:.1f} min; process 0 writes the model and the report")
+        return 0
     print(
         f"done in {wall / 60:.1f} min; model in {run_dir / 'model'}, "
         f"curve in {run_dir / 'learning_curve.png'}"
@@ -536,18 +565,40 @@ def train(args) -> int:
     return 0
 
 
+class NullLog:
+    """The metrics log of a process other than 0 in a multi-process run: writes nothing."""
+
+    def write(self, row: dict):
+        pass
+
+    def close(self):
+        pass
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
+    cluster = None
     try:
-        return train(parser.parse_args(argv))
+        args = parser.parse_args(argv)
+        cluster, supervised = distributed.start("train.py", str(Path(__file__).resolve()), argv, args)
+        if supervised is not None:
+            return supervised
+        return distributed.finish(train(args, cluster), cluster)
     except UsageError as e:  # bad flags, config files (ConfigError) and checkpoints (CheckpointError)
-        return fail("train.py", e)
+        return distributed.finish(fail("train.py", e), cluster)
     except FloatingPointError as e:
         print(f"train.py: error: {e}; the last good checkpoint is kept", file=sys.stderr)
-        return EXIT_DIVERGED
+        return distributed.finish(EXIT_DIVERGED, cluster)
     except KeyboardInterrupt:  # before the loop, or a second Ctrl-C in it
         print("\ntrain.py: stopped by Ctrl-C; the last checkpoint saved, if any, is kept", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return distributed.finish(EXIT_INTERRUPTED, cluster)
+    except Exception as e:
+        if cluster is None or not distributed.is_peer_failure(e):
+            raise
+        return distributed.finish(
+            distributed.peer_lost("train.py", cluster, distributed.first_line(e)), cluster
+        )
 
 
 if __name__ == "__main__":

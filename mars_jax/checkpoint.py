@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 from mars_jax import config as config_lib
+from mars_jax import distributed
 from mars_jax.cli import UsageError
 from mars_jax.dqn import DQNConfig, RunnerState
 
@@ -82,13 +83,16 @@ def restore_run(mngr: ocp.CheckpointManager, template: RunnerState, step: int | 
 
 
 def export_model(path: str | Path, cfg: DQNConfig, params: Any, meta: dict[str, Any] | None = None) -> Path:
-    """Write ``path/params`` and ``path/model.json``; returns the directory."""
+    """Write ``path/params`` and ``path/model.json``; returns the directory. In a multi-process
+    run every process calls it (orbax's save is collective) and process 0 writes."""
     path = Path(path).absolute()
     path.mkdir(parents=True, exist_ok=True)
     ckpt = ocp.StandardCheckpointer()
     ckpt.save(path / "params", jax.device_get(params), force=True)
     ckpt.wait_until_finished()
-    (path / MODEL_FILE).write_text(json.dumps({"config": cfg.to_dict(), **(meta or {})}, indent=2) + "\n")
+    if jax.process_index() == 0:
+        (path / MODEL_FILE).write_text(json.dumps({"config": cfg.to_dict(), **(meta or {})}, indent=2) + "\n")
+    distributed.barrier("model exported")  # nobody reads model/ before process 0 wrote it
     return path
 
 

@@ -192,12 +192,24 @@ def timed_rollout(
     params: EnvParams,
     mesh: Mesh | None = None,
     repeats: int = 1,
+    part: tuple[int, int] | None = None,
 ) -> tuple[dict[str, np.ndarray], float]:
     """Per-episode metrics of ``episodes`` mazes drawn from ``key`` and the wall-clock seconds
     of the batched rollout (compilation excluded: compiled ahead, then timed to
     ``block_until_ready``), the median of ``repeats`` runs (the rollout is deterministic: every
-    run plays the same rounds). With a ``mesh`` the episodes are split over its devices."""
-    states = rollout.new_mazes(env, key, episodes, params)
+    run plays the same rounds). With a ``mesh`` the episodes are split over its devices.
+
+    ``part = (index, count)``: one process of ``count`` (``eval.py --distributed``) plays the
+    ``index``-th contiguous share of the episodes (the same mazes the whole batch would have
+    there) and every process returns all of them, gathered in order; the seconds are the
+    slowest process's. A collective: every process calls it."""
+    if part is None:
+        states = rollout.new_mazes(env, key, episodes, params)
+    else:
+        index, count = part
+        share = episodes // count
+        keys = jax.random.split(key, episodes)[index * share : (index + 1) * share]
+        states = jax.vmap(lambda k: env.new_maze(k, params))(keys)
     if mesh is not None:
         states = sharding.shard_batch(states, mesh)
     compiled = jax.jit(lambda s: rollout.rollout(env, s, params, policy)).lower(states).compile()
@@ -206,7 +218,14 @@ def timed_rollout(
         start = time.perf_counter()
         out = jax.block_until_ready(compiled(states))
         seconds.append(time.perf_counter() - start)
-    return {k: np.asarray(v) for k, v in out.items()}, float(np.median(seconds))
+    metrics, median = {k: np.asarray(v) for k, v in out.items()}, float(np.median(seconds))
+    if part is not None:
+        from jax.experimental import multihost_utils
+
+        gather = lambda x: np.asarray(multihost_utils.process_allgather(x, tiled=True))  # noqa: E731
+        metrics = {k: gather(v) for k, v in metrics.items()}
+        median = float(np.max(multihost_utils.process_allgather(np.asarray([median]))))
+    return metrics, median
 
 
 def run_systems(

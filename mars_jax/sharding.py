@@ -8,8 +8,9 @@ so the batch-mean gradient is an all-reduce (the devices' gradients averaged) an
 applies the same update. The program is the one that runs on one device: results agree up to
 the order of floating-point sums.
 
-Multi-host: call ``jax.distributed.initialize()`` first (``train.py --distributed``); the mesh then
-spans every process's devices.
+Multi-process (``mars_jax.distributed``, ``train.py --distributed``): the mesh spans every
+process's devices and each process steps the envs on its own; ``eval.py --distributed`` gives
+each process its share of the episodes instead (``evaluation.timed_rollout``'s ``part``).
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 ENV_AXIS = "env"
 
 
-def make_mesh(num_devices: int | None = None) -> Mesh:
-    """A mesh over the first ``num_devices`` of ``jax.devices()`` (default: all of them)."""
-    devices = jax.devices()
+def make_mesh(num_devices: int | None = None, local: bool = False) -> Mesh:
+    """A mesh over the first ``num_devices`` of ``jax.devices()`` (default: all of them; with
+    ``local``, this process's devices only: ``jax.local_devices()``)."""
+    devices = jax.local_devices() if local else jax.devices()
     n = len(devices) if num_devices is None else num_devices
     if not 1 <= n <= len(devices):
         raise ValueError(f"devices must be between 1 and {len(devices)} (the devices JAX sees), got {n}")

@@ -184,7 +184,7 @@ def test_summary_and_claims_by_hand():
 def test_interrupt_keeps_the_finished_systems(tmp_path, monkeypatch, capsys):
     calls = []
 
-    def fake(env, policy, key, episodes, params, mesh=None, repeats=1):
+    def fake(env, policy, key, episodes, params, mesh=None, repeats=1, part=None):
         calls.append(env.cfg.num_agents)
         if len(calls) == 3:
             raise KeyboardInterrupt
