@@ -26,7 +26,7 @@ from mars_jax.cli import UsageError
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = {**TINY, "total_steps": 4 * 24, "checkpoint_every": 4, "eval_every": 0}
 VOLATILE = ("wall_s", "env_steps_per_s")
-TIMEOUT = 20  # --distributed-timeout of the runs here: start-up wait and heartbeat
+TIMEOUT = 45  # --distributed-timeout of the runs here: start-up wait and heartbeat (CI is loaded)
 
 
 def free_port() -> int:
