@@ -259,16 +259,27 @@ def supervise(prog: str, argv: list[str], cluster: Cluster, timeout: int = DEFAU
     held: list[str] = []
     joined: list[bool] = []
 
-    def pump():
-        for raw in child.stderr:
-            line = raw.decode(errors="replace")
-            if not held and _RUNTIME_LOG.match(line) and line[0] in "EF":
-                held.append(line)  # from here on the runtime's lines are held
-            elif held and not line.startswith(f"{prog}: "):
-                held.append(line)
-            else:
-                sys.stderr.write(line)
-                sys.stderr.flush()
+    def route(line: str) -> None:
+        if not held and _RUNTIME_LOG.match(line) and line[0] in "EF":
+            held.append(line)  # from here on the runtime's lines are held
+        elif held and not line.startswith(f"{prog}: "):
+            held.append(line)
+        else:
+            sys.stderr.write(line)
+            sys.stderr.flush()
+
+    def pump():  # as the bytes come: a progress bar's "\r" updates end in no newline
+        fd, rest = child.stderr.fileno(), ""
+        while chunk := os.read(fd, 65536):
+            pieces = (rest + chunk.decode(errors="replace")).splitlines(keepends=True)
+            rest = "" if pieces[-1].endswith("\n") else pieces.pop()
+            for line in pieces:
+                route(line)
+            if rest and not re.match(r"^[IWEF]\d|^" + re.escape(prog), rest):  # not a log line's start
+                route(rest)
+                rest = ""
+        if rest:
+            route(rest)
 
     def wait_joined():
         if os.read(joined_r, 1):
