@@ -485,15 +485,18 @@ def show_progress(bar, postfix: dict, row: dict, n: int, lines: bool) -> None:
         print(json.dumps(row), flush=True)
 
 
-def final_report(cfg, params, run_dir: Path, episodes: int) -> None:
+def final_report(cfg, params, run_dir: Path | None, episodes: int) -> None:
     """eval.json: the shipped parameters against greedy-1 (a swarm's: greedy-k and
-    coord-greedy-k) on unseen mazes at the training size."""
+    coord-greedy-k) on unseen mazes at the training size (``run_dir`` None: computed only, by a
+    process other than 0 of a multi-process run)."""
     import jax
 
     from mars_jax import evaluation
 
     if cfg.swarm:
         report = evaluation.swarm_report(cfg, params, cfg.size, jax.random.key(cfg.seed + 10_000), episodes)
+        if run_dir is None:
+            return
         (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
         k, rows = cfg.num_agents, report["systems"]
         for name in (f"MARS-{k}", f"coord-greedy-{k}"):
@@ -506,6 +509,8 @@ def final_report(cfg, params, run_dir: Path, episodes: int) -> None:
     report = evaluation.single_agent_report(
         cfg, params, cfg.size, jax.random.key(cfg.seed + 10_000), episodes
     )
+    if run_dir is None:
+        return
     (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
     print(
         f"unseen {cfg.size}x{cfg.size} mazes ({episodes}): rl-1 / greedy-1 reward "
@@ -555,6 +560,8 @@ def train(args, cluster=None) -> int:
     params = selector.ship(state, wall)
     if not primary:
         print(f"done in {wall / 60:.1f} min; process 0 writes the model and the report")
+        if args.eval_episodes:  # the same report beside process 0, so that all of them end
+            final_report(cfg, params, None, args.eval_episodes)  # together (JAX's shutdown waits)
         return 0
     print(
         f"done in {wall / 60:.1f} min; model in {run_dir / 'model'}, "

@@ -94,6 +94,9 @@ def initialize(cluster: Cluster, timeout: int = DEFAULT_TIMEOUT) -> None:
             process_id=cluster.process_id,
             initialization_timeout=timeout,
             heartbeat_timeout_seconds=timeout,
+            # at exit every process waits for the others (process 0 may still be writing figures);
+            # a dead peer still ends the wait after the heartbeat timeout
+            shutdown_timeout_seconds=3600,
         )
     except Exception as e:  # a timeout or a refused connection: the runtime's status text
         where = cluster.coordinator or "the SLURM coordinator"
