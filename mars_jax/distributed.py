@@ -243,13 +243,14 @@ def supervise(prog: str, argv: list[str], cluster: Cluster, timeout: int = DEFAU
     code.
 
     The child's stdout passes through, and so does its stderr until the C++ runtime logs an
-    error (``E``/``F`` lines: a peer died, or the coordinator cannot be reached); from then on
-    the runtime's lines are held back (the CLI's own ``prog: ...`` lines still pass). The child
-    tells the supervisor through a pipe (fd in ``WORKER_ENV``) when it joined the cluster. If
-    it then dies of a signal (the runtime aborts it when a peer is lost) the supervisor prints
-    one line and returns ``EXIT_PEER_LOST``; if it dies before it joined, the coordinator could
-    not be reached: one line, ``EXIT_USAGE``. The child dies with the supervisor
-    (``PR_SET_PDEATHSIG`` on Linux), and Ctrl-C reaches both (the same process group)."""
+    error or warns about the coordination service (a peer died, or the coordinator cannot be
+    reached); from then on the runtime's lines are held back (the CLI's own ``prog: ...``
+    lines still pass). The child tells the supervisor through a pipe (fd in ``WORKER_ENV``)
+    when it joined the cluster. If it then dies of a signal (the runtime aborts it when a peer
+    is lost) the supervisor prints one line and returns ``EXIT_PEER_LOST``; if it dies before
+    it joined, the coordinator could not be reached: one line, ``EXIT_USAGE``. The child dies
+    with the supervisor (``PR_SET_PDEATHSIG`` on Linux), and Ctrl-C reaches both (the same
+    process group)."""
     joined_r, joined_w = os.pipe()
     child = subprocess.Popen(
         [sys.executable, *argv],
@@ -263,8 +264,8 @@ def supervise(prog: str, argv: list[str], cluster: Cluster, timeout: int = DEFAU
     joined: list[bool] = []
 
     def route(line: str) -> None:
-        if not held and _RUNTIME_LOG.match(line) and line[0] in "EF":
-            held.append(line)  # from here on the runtime's lines are held
+        if not held and _RUNTIME_LOG.match(line) and (line[0] in "EF" or "coordination" in line.lower()):
+            held.append(line)  # an error or a lost peer's warning: from here on, the runtime's are held
         elif held and not line.startswith(f"{prog}: "):
             held.append(line)
         else:
