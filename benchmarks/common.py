@@ -116,3 +116,16 @@ def run_with_library_of(rev: str, script: str, argv: list[str], this_script: boo
         env = {**os.environ, "PYTHONPATH": tmp}
         subprocess.run(cmd, cwd=tmp, env=env, check=True, stdout=subprocess.DEVNULL)
         return json.loads(out.read_text())
+
+
+def load_swarm_model(path: str | Path, prog: str):
+    """(config, params) of the swarm model in ``path``, checked to be one; a one-line
+    ``SystemExit`` naming ``prog`` otherwise (a missing or damaged directory, a single-agent model)."""
+    from mars_jax import checkpoint, evaluation
+
+    try:
+        config, params, _ = checkpoint.load_model(path)
+        evaluation.check_swarm_model(config)
+    except ValueError as e:
+        raise SystemExit(f"{prog}: error: {e}") from None
+    return config, params

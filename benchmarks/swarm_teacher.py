@@ -33,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import ROOT, machine, markdown_table, write_json  # noqa: E402
+from benchmarks.common import ROOT, load_swarm_model, machine, markdown_table, write_json  # noqa: E402
 from benchmarks.coordination import summary  # noqa: E402
 
 
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="eval.py's test mazes")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swarm_teacher.json"))
     args = p.parse_args(argv)
-    from mars_jax import checkpoint, evaluation, maze, policies, teacher
+    from mars_jax import evaluation, maze, policies, teacher
 
     objectives = [o.strip() for o in args.objectives.split(",") if o.strip()]
     bad = [o for o in objectives if o not in teacher.OBJECTIVES]
@@ -59,11 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             f"swarm_teacher.py: error: --size must be at least {maze.MIN_SIZE}, --mazes and --m at "
             "least 1, --agents at least 2"
         )
-    try:
-        config, net_params, _ = checkpoint.load_model(args.model)
-        evaluation.check_swarm_model(config)
-    except ValueError as e:
-        raise SystemExit(f"swarm_teacher.py: error: {e}") from None
+    config, net_params = load_swarm_model(args.model, "swarm_teacher.py")
     k, size = args.agents, args.size
     key = jax.random.fold_in(jax.random.key(args.seed), size)
     params = evaluation.eval_params(config, max_rounds=40 * size)

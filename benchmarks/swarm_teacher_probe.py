@@ -37,7 +37,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks.common import ROOT, machine, markdown_table, write_json  # noqa: E402
+from benchmarks.common import ROOT, load_swarm_model, machine, markdown_table, write_json  # noqa: E402
 from benchmarks.coordination import summary  # noqa: E402
 
 
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--labels", default="", help="an .npz to keep the labels in (read if it exists)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swarm_teacher_probe.json"))
     args = p.parse_args(argv)
-    from mars_jax import checkpoint, evaluation, maze, policies, rollout, teacher
+    from mars_jax import evaluation, maze, policies, rollout, teacher
 
     if args.objective not in teacher.OBJECTIVES:
         raise SystemExit(f"swarm_teacher_probe.py: error: --objective takes {', '.join(teacher.OBJECTIVES)}")
@@ -147,11 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(
             "swarm_teacher_probe.py: error: sizes, maze counts, --m and --steps must be positive"
         )
-    try:
-        config, shipped, _ = checkpoint.load_model(args.model)
-        evaluation.check_swarm_model(config)
-    except ValueError as e:
-        raise SystemExit(f"swarm_teacher_probe.py: error: {e}") from None
+    config, shipped = load_swarm_model(args.model, "swarm_teacher_probe.py")
     k, size = args.agents, args.size
     params = evaluation.eval_params(config, max_rounds=40 * size)
     env = evaluation.swarm_env(config, size, k)

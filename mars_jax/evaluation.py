@@ -203,13 +203,12 @@ def timed_rollout(
     ``index``-th contiguous share of the episodes (the same mazes the whole batch would have
     there) and every process returns all of them, gathered in order; the seconds are the
     slowest process's. A collective: every process calls it."""
-    if part is None:
-        states = rollout.new_mazes(env, key, episodes, params)
-    else:
+    share = slice(None)
+    if part is not None:
         index, count = part
-        share = episodes // count
-        keys = jax.random.split(key, episodes)[index * share : (index + 1) * share]
-        states = jax.vmap(lambda k: env.new_maze(k, params))(keys)
+        n = episodes // count
+        share = slice(index * n, (index + 1) * n)
+    states = rollout.new_mazes(env, key, episodes, params, share)
     if mesh is not None:
         states = sharding.shard_batch(states, mesh)
     compiled = jax.jit(lambda s: rollout.rollout(env, s, params, policy)).lower(states).compile()

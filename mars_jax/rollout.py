@@ -93,6 +93,10 @@ def rollout(
     return jax.vmap(episode_metrics)(states, terminated)
 
 
-def new_mazes(env: SwarmEnv, key: jax.Array, num_envs: int, params: EnvParams) -> EnvState:
-    """A batch of fresh mazes and starts (no auto-reset), for ``rollout``."""
-    return jax.vmap(lambda k: env.new_maze(k, params))(jax.random.split(key, num_envs))
+def new_mazes(
+    env: SwarmEnv, key: jax.Array, num_envs: int, params: EnvParams, share: slice = slice(None)
+) -> EnvState:
+    """A batch of fresh mazes and starts (no auto-reset), for ``rollout``: maze i from the i-th
+    of ``num_envs`` keys split from ``key``. ``share`` keeps some of them (a process's share of
+    a multi-process evaluation: the same mazes the whole batch has there)."""
+    return jax.vmap(lambda k: env.new_maze(k, params))(jax.random.split(key, num_envs)[share])
