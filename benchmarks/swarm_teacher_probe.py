@@ -41,9 +41,12 @@ from benchmarks.common import ROOT, load_swarm_model, machine, markdown_table, w
 from benchmarks.coordination import summary  # noqa: E402
 
 
-def label(env, params, states, m: int, objective: str, coord, max_rounds: int) -> dict[str, np.ndarray]:
+def label(
+    env, params, states, m: int, objective: str, coord, max_rounds: int, extra=None
+) -> dict[str, np.ndarray]:
     """The teacher plays ``states`` (stacked over n envs) to their ends; per agent decision at a
-    frontier: obs, mask, the teacher's, greedy's, coord-greedy-k's cluster and its maze."""
+    frontier: obs, mask, the teacher's, greedy's, coord-greedy-k's cluster and its maze, and
+    ``extra(planned)`` ([n, k, ...] of the round-start states with plans) when given."""
     from mars_jax import rollout, teacher
 
     @jax.jit
@@ -59,19 +62,18 @@ def label(env, params, states, m: int, objective: str, coord, max_rounds: int) -
         teach = jnp.where(chosen < 0, greedy, chosen)
         coordinated = jnp.where(coordinated < 0, greedy, coordinated)
         valid = ~done[:, None] & mask.any(-1)
-        return after, done | term | trunc, (obs, mask, teach, greedy, coordinated, valid)
+        more = extra(planned) if extra is not None else jnp.zeros(valid.shape, bool)
+        return after, done | term | trunc, (obs, mask, teach, greedy, coordinated, valid, more)
 
     n, k = states.round.shape[0], env.cfg.num_agents
     done = jnp.zeros(n, bool)
-    rows = {"obs": [], "mask": [], "teacher": [], "greedy": [], "coord": [], "maze": []}
+    names = ("obs", "mask", "teacher", "greedy", "coord", "maze") + (("extra",) if extra else ())
+    rows = {name: [] for name in names}
     maze_ids = np.repeat(np.arange(n)[:, None], k, axis=1)
     for r in range(max_rounds):
-        states, done, (obs, mask, teach, greedy, coordinated, valid) = one_round(states, done)
+        states, done, (obs, mask, teach, greedy, coordinated, valid, more) = one_round(states, done)
         v = np.asarray(valid)
-        for name, x in zip(
-            ("obs", "mask", "teacher", "greedy", "coord", "maze"),
-            (obs, mask, teach, greedy, coordinated, maze_ids),
-        ):
+        for name, x in zip(names, (obs, mask, teach, greedy, coordinated, maze_ids, more)):
             rows[name].append(np.asarray(x)[v])
         if r % 20 == 0:
             print(f"  round {r}: {sum(len(t) for t in rows['teacher'])} examples", flush=True)

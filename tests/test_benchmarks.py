@@ -372,3 +372,63 @@ def test_swarm_teacher_benchmarks_refuse_bad_input(tmp_path):
     with pytest.raises(SystemExit, match="must be positive"):
         swarm_teacher_probe.main(["--mazes", "0", "--out", str(out)])
     assert not out.exists()
+
+
+def test_information_probe_privileged_counts_by_hand():
+    """One corridor row 1 of a 7x7 grid (FREE at columns 1..5). The agent knows columns 1..2,
+    a teammate has seen column 3 (the swarm map), the agent's frontier goal is (1, 2): beyond it
+    lie columns 3..5 (3 cells), 2 of them unseen by the swarm; within 2 steps only 2 and 1. A
+    second cluster whose goal is not a frontier cell reads 0."""
+    from types import SimpleNamespace
+
+    import jax.numpy as jnp
+
+    from benchmarks import swarm_information_probe as probe
+    from mars_jax import maps
+
+    truth = np.full((7, 7), maps.WALL, np.int8)
+    truth[1, 1:6] = maps.FREE
+    mine = np.zeros((7, 7), np.int8)
+    mine[0:3, 0:3] = truth[0:3, 0:3]
+    swarm = mine.copy()
+    swarm[0:3, 3] = truth[0:3, 3]
+    state = SimpleNamespace(
+        truth=jnp.asarray(truth),
+        swarm_map=jnp.asarray(swarm),
+        agents=SimpleNamespace(map=jnp.asarray(mine)[None]),
+        plan=SimpleNamespace(
+            goal=jnp.asarray([[[1, 2], [1, 1]]], jnp.int32), frontier=jnp.asarray([[True, False]])
+        ),
+    )
+    got = np.asarray(probe.privileged(state, 64)) * probe.LOG_SCALE
+    np.testing.assert_allclose(np.expm1(got[0, 0]), [3.0, 2.0], rtol=1e-5)
+    assert np.all(got[0, 1] == 0.0)
+    near = np.expm1(np.asarray(probe.privileged(state, 2))[0, 0] * probe.LOG_SCALE)
+    np.testing.assert_allclose(near, [2.0, 1.0], rtol=1e-5)
+
+
+def test_information_probe_agreement_by_hand():
+    """Teacher departs from greedy in 2 of 4 decisions; the chooser finds one and departs falsely once."""
+    from benchmarks import swarm_information_probe as probe
+
+    data = {"teacher": np.array([3, 4, 12, 12]), "greedy": np.array([12, 12, 12, 12])}
+    got = probe.agreement(np.array([3, 12, 12, 7]), data)
+    assert got == {"agreement": 0.5, "departures_found": 0.5, "false_departures": 0.5}
+
+
+def test_information_probe_refuses_bad_input(tmp_path):
+    import pytest
+
+    from benchmarks import swarm_information_probe as probe
+
+    out = tmp_path / "p.json"
+    for argv, match in (
+        (["--objective", "x"], "--objective takes"),
+        (["--mazes", "3"], "--mazes 4"),
+        (["--reach", "0"], "must be positive"),
+        (["--shares", "0"], "--shares takes positive integers"),
+        (["--model", str(tmp_path / "none")], "model directory not found"),
+    ):
+        with pytest.raises(SystemExit, match=match):
+            probe.main([*argv, "--out", str(out)])
+    assert not out.exists()

@@ -1,0 +1,243 @@
+"""Is the swarm teacher's choice missing information or examples? (issue 23, a probe)
+
+    python benchmarks/swarm_information_probe.py                    # 48 training mazes at 50x50, k = 5
+    python benchmarks/swarm_information_probe.py --mazes 8 --test-mazes 4 --steps 300
+
+``benchmarks/swarm_teacher_probe.py`` found that a student fitted to the swarm teacher's choices
+from what an agent sees agrees with the teacher less often than "always greedy" does, and could
+not say whether the observation lacks what the teacher uses or the examples were too few. This
+probe separates the two:
+
+1. **labels**: the swarm teacher (``teacher.swarm_choice``, objective ``--objective``) plays
+   ``--mazes`` training mazes (seed ``--seed``) in the swarm model's env, as the teacher probe's.
+   Beside each decision's observation it records two **privileged** numbers per cluster that no
+   agent can see, read from the ground truth: how many FREE cells unknown to the agent lie
+   beyond the cluster's goal (reachable from it through cells the agent has not seen, within
+   ``--reach`` steps), and how many of those no teammate has seen either.
+2. **learnable**: students of the shipped network's architecture are fitted by cross-entropy on
+   the masked Q-values to the teacher's choices on 1/4, 1/2 and all of the training mazes, with
+   the agent's observation ("seen") and with the two privileged numbers appended ("privileged").
+   Every 4th maze is held out. On the held-out decisions: agreement with the teacher, and on the
+   decisions where the teacher departs from greedy, how often the student departs to the
+   teacher's cluster (``departures_found``) against how often it departs where the teacher
+   keeps greedy's (``false_departures``).
+3. **plays**: the students fitted to all the mazes play eval.py's first ``--test-mazes`` test
+   mazes beside greedy-k and the shipped MARS-k (the privileged student reads the truth in play).
+
+Reading: if the privileged student finds the departures (and plays past greedy-k) while the
+seen one does not at any data size, what the teacher uses is where the unknown maze leads, which
+the agent's sensors cannot give it; if both improve with data, the examples were too few.
+
+JSON to ``benchmarks/results/swarm_information_probe.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.common import ROOT, load_swarm_model, machine, markdown_table, write_json  # noqa: E402
+from benchmarks.coordination import summary  # noqa: E402
+from benchmarks.swarm_teacher_probe import label, train_student  # noqa: E402
+
+PRIVILEGED = ("beyond", "beyond_new")  # log1p(cells) / LOG_SCALE
+LOG_SCALE = 8.0
+
+
+def privileged(state, reach: int) -> jax.Array:
+    """float32[k, A, 2]: per agent and cluster of its round-start plan (``state.plan``), the FREE
+    cells of the truth unknown to the agent reachable from the cluster's goal through such cells
+    within ``reach`` steps, and those of them unknown to the swarm map, each log1p / LOG_SCALE;
+    0 where the cluster's goal is not a frontier cell."""
+    from mars_jax import maps, paths
+
+    size = state.truth.shape[-1]
+    hidden = (state.truth == maps.FREE)[None] & (state.agents.map == maps.UNKNOWN)  # [k, L, L]
+    swarm_unknown = state.swarm_map == maps.UNKNOWN
+
+    def one(mask, goal):
+        goal = jnp.clip(goal, 0, size - 1)
+        dist = paths.bfs_distances(mask.at[goal[0], goal[1]].set(True), goal, reach)
+        got = dist > 0
+        return jnp.stack([jnp.sum(got), jnp.sum(got & swarm_unknown)]).astype(jnp.float32)
+
+    counts = jax.vmap(lambda mask, goals: jax.vmap(lambda g: one(mask, g))(goals))(hidden, state.plan.goal)
+    feats = jnp.log1p(counts) / LOG_SCALE
+    return jnp.where(state.plan.frontier[..., None], feats, 0.0)
+
+
+def privileged_policy(network, net_params, env, reach: int):
+    """The privileged student in play: the agent's observation and the truth's two numbers."""
+    from mars_jax.env import GREEDY
+    from mars_jax.policies import masked_argmax
+
+    def policy(obs, state):
+        full = jnp.concatenate([obs, privileged(state, reach)], axis=-1)
+        q = network.apply(net_params, full)
+        return masked_argmax(q, env.frontier_mask(state), GREEDY)
+
+    return policy
+
+
+def agreement(chosen: np.ndarray, data: dict) -> dict[str, float]:
+    teacher, greedy = data["teacher"], data["greedy"]
+    departs = teacher != greedy
+    return {
+        "agreement": float(np.mean(chosen == teacher)),
+        "departures_found": float(np.mean(chosen[departs] == teacher[departs]))
+        if departs.any()
+        else float("nan"),
+        "false_departures": float(np.mean(chosen[~departs] != greedy[~departs])),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="benchmarks/swarm_information_probe.py", description=__doc__.split("\n\n")[0]
+    )
+    p.add_argument("--size", type=int, default=50)
+    p.add_argument("--agents", type=int, default=5)
+    p.add_argument("--mazes", type=int, default=48, help="training mazes the teacher labels")
+    p.add_argument("--m", type=int, default=4)
+    p.add_argument("--objective", default="both")
+    p.add_argument("--reach", type=int, default=64, help="steps beyond a goal the privileged count looks")
+    p.add_argument("--steps", type=int, default=3000, help="each student's gradient steps")
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--shares", default="4,2,1", help="fit on 1/n of the training mazes, per n")
+    p.add_argument("--student-seeds", default="0", help="the students' seeds (init and batches)")
+    p.add_argument("--test-mazes", type=int, default=16, help="0: no plays")
+    p.add_argument("--model", default=str(ROOT / "checkpoints" / "swarm"))
+    p.add_argument("--seed", type=int, default=23)
+    p.add_argument("--labels", default="", help="an .npz to keep the labels in (read if it exists)")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "swarm_information_probe.json"))
+    args = p.parse_args(argv)
+    from mars_jax import evaluation, maze, policies, rollout, teacher
+
+    prog = "swarm_information_probe.py"
+    if args.objective not in teacher.OBJECTIVES:
+        raise SystemExit(f"{prog}: error: --objective takes {', '.join(teacher.OBJECTIVES)}")
+    if args.size < maze.MIN_SIZE or args.agents < 2 or args.mazes < 4:
+        raise SystemExit(f"{prog}: error: --size must be at least {maze.MIN_SIZE}, --agents 2 and --mazes 4")
+    if min(args.m, args.steps, args.reach) < 1 or args.test_mazes < 0:
+        raise SystemExit(f"{prog}: error: --m, --steps and --reach must be positive, --test-mazes at least 0")
+    try:
+        shares = [int(v) for v in args.shares.split(",")]
+        seeds = [int(v) for v in args.student_seeds.split(",")]
+    except ValueError:
+        shares = seeds = []
+    if not shares or not seeds or min(shares) < 1:
+        raise SystemExit(f"{prog}: error: --shares takes positive integers, --student-seeds integers")
+    config, shipped = load_swarm_model(args.model, prog)
+    k, size = args.agents, args.size
+    params = evaluation.eval_params(config, max_rounds=40 * size)
+    env = evaluation.swarm_env(config, size, k)
+    coord = policies.coordinated(env)
+    result = {"machine": machine(), "args": vars(args), "sharing": config.sharing, "privileged": PRIVILEGED}
+
+    start = time.perf_counter()
+    if args.labels and Path(args.labels).is_file():
+        data = dict(np.load(args.labels))
+    else:
+        states = rollout.new_mazes(env, jax.random.key(args.seed), args.mazes, params)
+        extra = jax.vmap(lambda s: privileged(s, args.reach))
+        data = label(env, params, states, args.m, args.objective, coord, 40 * size, extra)
+        if args.labels:
+            np.savez_compressed(args.labels, **data)
+    held = data["maze"] % 4 == 3
+    test = {n: x[held] for n, x in data.items()}
+    result["labels"] = {
+        "examples": int(len(data["teacher"])),
+        "held_out": int(held.sum()),
+        "teacher_is_greedy": float(np.mean(data["teacher"] == data["greedy"])),
+        "seconds": time.perf_counter() - start,
+    }
+    print(result["labels"], flush=True)
+
+    network = config.network()
+    apply = jax.jit(network.apply)
+
+    def inputs(d, kind):
+        return d["obs"] if kind == "seen" else np.concatenate([d["obs"], d["extra"]], axis=-1)
+
+    def choose(net_params, d, kind):
+        from mars_jax.policies import masked_argmax
+
+        q = apply(net_params, jnp.asarray(inputs(d, kind)))
+        return np.asarray(masked_argmax(q, jnp.asarray(d["mask"]), -1))
+
+    rows = [
+        {"chooser": "greedy", "kind": "-", "mazes": 0, **agreement(test["greedy"], test)},
+        {"chooser": "coord-greedy", "kind": "-", "mazes": 0, **agreement(test["coord"], test)},
+        {
+            "chooser": "MARS (shipped)",
+            "kind": "seen",
+            "mazes": 0,
+            **agreement(choose(shipped, test, "seen"), test),
+        },
+    ]
+    train_mazes = np.unique(data["maze"][~held])
+    students = {}
+    for seed in seeds:
+        for kind in ("seen", "privileged"):
+            for share in shares:
+                use = train_mazes[: max(1, len(train_mazes) // share)]
+                pick = np.isin(data["maze"], use) & ~held
+                train = {n: x[pick] for n, x in data.items()}
+                train["obs"] = inputs(train, kind)
+                dummy = jnp.zeros((1, *train["obs"].shape[1:]), jnp.float32)
+                init = network.init(jax.random.key(args.seed + seed), dummy)
+                t = time.perf_counter()
+                sp, losses = train_student(
+                    config, init, train, args.steps, args.batch, args.lr, args.seed + seed
+                )
+                row = {"chooser": "student", "kind": kind, "mazes": int(len(use)), "seed": seed}
+                row |= {"examples": int(pick.sum()), **agreement(choose(sp, test, kind), test)}
+                row |= {"loss_last": float(losses[-50:].mean()), "seconds": time.perf_counter() - t}
+                print(row, flush=True)
+                rows.append(row)
+                if share == min(shares):
+                    students.setdefault(kind, sp)
+    result["held_out"] = rows
+    write_json(Path(args.out), result)
+    cols = [("chooser", "chooser"), ("kind", "inputs"), ("mazes", "training mazes"), ("seed", "seed"),
+            ("agreement", "agrees"), ("departures_found", "departures found"),
+            ("false_departures", "false departures")]  # fmt: skip
+    print(markdown_table(rows, cols))
+    if args.test_mazes == 0:
+        return 0
+
+    key = jax.random.fold_in(jax.random.key(0), size)
+    spec_env = evaluation.swarm_env(config, size, k, {"sharing": "maps"})
+    systems = {
+        f"greedy-{k}": (spec_env, policies.greedy_policy),
+        f"coord-greedy-{k}": (env, coord),
+        f"MARS-{k}": (env, policies.trained(config, shipped, env)),
+        "student (seen)": (env, policies.q_argmax(network, students["seen"], env, True)),
+        "student (privileged)": (env, privileged_policy(network, students["privileged"], env, args.reach)),
+    }
+    plays = {}
+    for name, (e, policy) in systems.items():
+        out, seconds = evaluation.timed_rollout(e, policy, key, args.test_mazes, params)
+        plays[name] = summary(out) | {"wall_s": seconds}
+        for m in ("steps", "makespan"):
+            plays[name][f"{m}_vs_greedy"] = plays[name][m] / plays[f"greedy-{k}"][m]
+        print(f"{name}: {plays[name]}", flush=True)
+    result["plays"] = plays
+    write_json(Path(args.out), result)
+    cols = [("system", "system"), ("steps_vs_greedy", "steps / greedy"),
+            ("makespan_vs_greedy", "makespan / greedy"), ("overlap", "overlap")]  # fmt: skip
+    print(markdown_table([{"system": n, **r} for n, r in plays.items()], cols))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
