@@ -59,6 +59,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sharing", default="intents,radio", help="sharing options to try")
     p.add_argument("--weights", default="0.25,0.5,1,2")
     p.add_argument("--radii", default="5,10,15")
+    p.add_argument(
+        "--comm-range",
+        type=float,
+        default=None,
+        help="the coordinated rows' rendez-vous range (greedy-k keeps SPEC's; default SPEC's)",
+    )
     p.add_argument("--model", default=str(ROOT / "checkpoints" / "default"), help="its world (maze kind)")
     p.add_argument(
         "--seed", type=int, default=4242, help="training mazes (eval.py's test mazes use --seed 0)"
@@ -75,6 +81,10 @@ def main(argv: list[str] | None = None) -> int:
             f"coordination.py: error: --sharing takes {', '.join(SHARING)}, got {args.sharing!r}"
         )
     weights, radii = floats(args.weights, "--weights"), floats(args.radii, "--radii")
+    if args.comm_range is not None and not args.comm_range > 0:
+        raise SystemExit(
+            f"coordination.py: error: --comm-range takes a positive range, got {args.comm_range:g}"
+        )
     if args.size < maze.MIN_SIZE or args.agents < 2 or args.mazes < 2:
         raise SystemExit(
             f"coordination.py: error: --size must be at least {maze.MIN_SIZE}, --agents and --mazes 2"
@@ -94,14 +104,19 @@ def main(argv: list[str] | None = None) -> int:
     states = rollout.new_mazes(greedy_env, key, args.mazes, params)
     base = summary(jax.jit(lambda s: rollout.rollout(greedy_env, s, params))(states))
     rows = [{"system": f"greedy-{args.agents}", "sharing": "maps", "weight": 0.0, "radius": 0.0, **base}]
+    rows[0]["comm_range"] = float(params.comm_range)
+    coord_params = params if args.comm_range is None else params.replace(comm_range=args.comm_range)
     for sharing in sharings:
         env = evaluation.swarm_env(config, args.size, args.agents, {"sharing": sharing})
-        states = rollout.new_mazes(env, key, args.mazes, params)  # the same mazes and starts
-        run = jax.jit(lambda s, w, r, e=env: rollout.rollout(e, s, params, policies.coordinated(e, w, r)))
+        states = rollout.new_mazes(env, key, args.mazes, coord_params)  # the same mazes and starts
+        run = jax.jit(
+            lambda s, w, r, e=env: rollout.rollout(e, s, coord_params, policies.coordinated(e, w, r))
+        )
         for weight in weights:
             for radius in radii:
                 got = summary(run(states, jnp.float32(weight), jnp.float32(radius)))
                 row = {"system": f"coord-greedy-{args.agents}", "sharing": sharing, "weight": weight}
+                row["comm_range"] = float(coord_params.comm_range)
                 rows.append({**row, "radius": radius, **got})
                 print(
                     f"  {sharing} w {weight:g} r {radius:g}: steps {got['steps'] / base['steps']:.3f}, "

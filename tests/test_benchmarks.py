@@ -320,7 +320,17 @@ def test_coordination_sweep_rows_and_bad_input(tmp_path):
     assert coord["sharing"] == "radio" and coord["weight"] == 1.0 and coord["radius"] == 5.0
     assert coord["steps_vs_greedy"] == coord["steps"] / greedy["steps"]
     assert payload["pick"] == coord
+    # Weight 0 is greedy-k: at SPEC's range exactly its walk; --comm-range widens the merges of
+    # the coordinated rows only (what every agent would know with maps merged at any range).
+    zero = [*argv[:-4], "--weights", "0", "--radii", "5"]
+    assert coordination.main([*zero, "--out", str(out)]) == 0
+    greedy, coord = json.loads(out.read_text())["rows"]
+    assert coord["steps"] == greedy["steps"] and coord["makespan"] == greedy["makespan"]
+    assert coordination.main([*zero, "--comm-range", "1000", "--out", str(tmp_path / "wide.json")]) == 0
+    greedy, coord = json.loads((tmp_path / "wide.json").read_text())["rows"]
+    assert greedy["comm_range"] == 10.0 and coord["comm_range"] == 1000.0
     cases = [
+        (["--comm-range", "0"], "--comm-range takes a positive range"),
         (["--sharing", "telepathy"], "--sharing takes maps, intents, radio"),
         (["--weights", "-1"], "--weights takes finite numbers of at least 0"),
         (["--agents", "1"], "--agents and --mazes 2"),
