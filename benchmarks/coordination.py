@@ -8,7 +8,9 @@ Every (sharing option, weight, radius) plays the same ``--mazes`` training mazes
 and 80% of the FREE cells, overlap and the paper's reward, each over greedy-k's. The weight and
 radius are traced arguments, so each sharing option compiles once. JSON to
 ``benchmarks/results/coordination.json``; the pick (least total steps with makespan no worse than
-greedy-k's) is eval.py's default (``evaluation.Coordination``).
+greedy-k's) is eval.py's default (``evaluation.Coordination``). ``--comm-range R`` merges the
+coordinated rows' maps within R (greedy-k keeps SPEC's range): what the rule gains when every
+agent knows what the swarm knows; its JSON goes to ``coordination_wide.json`` unless ``--out``.
 """
 
 from __future__ import annotations
@@ -60,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--weights", default="0.25,0.5,1,2")
     p.add_argument("--radii", default="5,10,15")
     p.add_argument(
+        "--test", action="store_true", help="eval.py's test mazes (fold_in(key(0), size)), not --seed's"
+    )
+    p.add_argument(
         "--comm-range",
         type=float,
         default=None,
@@ -69,8 +74,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--seed", type=int, default=4242, help="training mazes (eval.py's test mazes use --seed 0)"
     )
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "coordination.json"))
+    p.add_argument(
+        "--out",
+        default=None,
+        help="JSON (default: coordination.json, or coordination_wide.json with --comm-range)",
+    )
     args = p.parse_args(argv)
+    if args.out is None:
+        name = "coordination.json" if args.comm_range is None else "coordination_wide.json"
+        args.out = str(ROOT / "benchmarks" / "results" / name)
     from mars_jax import checkpoint, evaluation, maze, policies, rollout
     from mars_jax.readings import SHARING
 
@@ -93,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"coordination.py: error: --model {args.model} is not a model directory")
     config, _, _ = checkpoint.load_model(args.model)
     params = evaluation.eval_params(config, max_rounds=40 * args.size)
-    key = jax.random.key(args.seed)
+    key = jax.random.fold_in(jax.random.key(0), args.size) if args.test else jax.random.key(args.seed)
     info = machine()
     print(
         f"coordination at {args.size}x{args.size}, k = {args.agents}, {args.mazes} mazes, {info['date']}",

@@ -88,14 +88,42 @@ def privileged_policy(network, net_params, env, reach: int):
 
 
 def agreement(chosen: np.ndarray, data: dict) -> dict[str, float]:
+    """How ``chosen`` (int[n]) meets the teacher's clusters in ``data``: agreement; of the
+    teacher's departures from greedy, the share found; of the chooser's own departures, the share
+    that go to the teacher's cluster; where the teacher keeps greedy's, the share left."""
     teacher, greedy = data["teacher"], data["greedy"]
-    departs = teacher != greedy
+    departs, leaves = teacher != greedy, chosen != greedy
+    share = lambda hit, where: float(np.mean(hit[where])) if where.any() else float("nan")  # noqa: E731
     return {
         "agreement": float(np.mean(chosen == teacher)),
-        "departures_found": float(np.mean(chosen[departs] == teacher[departs]))
-        if departs.any()
-        else float("nan"),
-        "false_departures": float(np.mean(chosen[~departs] != greedy[~departs])),
+        "departures_found": share(chosen == teacher, departs),
+        "departure_precision": share(chosen == teacher, leaves),
+        "false_departures": share(chosen != greedy, ~departs),
+    }
+
+
+def base_rate_nll(kept: np.ndarray, data: dict) -> float:
+    """The held-out NLL of the teacher's cluster for a chooser that knows only how often the
+    teacher keeps greedy's (``kept`` bool[n] on the training decisions): greedy's cluster with
+    that probability, the rest spread evenly over the other frontier clusters."""
+    p = float(np.clip(np.mean(kept), 1e-6, 1 - 1e-6))
+    others = np.maximum(data["mask"].sum(-1) - 1, 1)
+    same = data["teacher"] == data["greedy"]
+    return float(-np.mean(np.where(same, np.log(p), np.log((1 - p) / others))))
+
+
+def beyond_stats(data: dict) -> dict[str, float]:
+    """At the decisions where the teacher departs from greedy: the mean ``beyond`` count (cells)
+    of the teacher's and greedy's clusters, and how often the teacher's has more or fewer."""
+    departs = data["teacher"] != data["greedy"]
+    rows = np.arange(len(departs))[departs]
+    cells = np.expm1(data["extra"][..., 0] * LOG_SCALE)
+    teacher, greedy = cells[rows, data["teacher"][departs]], cells[rows, data["greedy"][departs]]
+    return {
+        "teacher_mean": float(teacher.mean()) if departs.any() else float("nan"),
+        "greedy_mean": float(greedy.mean()) if departs.any() else float("nan"),
+        "teacher_more": float(np.mean(teacher > greedy)) if departs.any() else float("nan"),
+        "teacher_fewer": float(np.mean(teacher < greedy)) if departs.any() else float("nan"),
     }
 
 
@@ -143,22 +171,34 @@ def main(argv: list[str] | None = None) -> int:
     coord = policies.coordinated(env)
     result = {"machine": machine(), "args": vars(args), "sharing": config.sharing, "privileged": PRIVILEGED}
 
+    made_by = f"{args.size},{args.agents},{args.mazes},{args.m},{args.objective},{args.reach},{args.seed}"
+    made_by += f",{Path(args.model).resolve()}"
     start = time.perf_counter()
-    if args.labels and Path(args.labels).is_file():
+    cached = bool(args.labels) and Path(args.labels).is_file()
+    if cached:
         data = dict(np.load(args.labels))
+        if "extra" not in data or str(data.get("made_by", "")) != made_by:
+            raise SystemExit(
+                f"{prog}: error: --labels {args.labels} holds other labels (made by "
+                f"{str(data.get('made_by', 'another probe'))!r}); give a new file or the same arguments"
+            )
     else:
         states = rollout.new_mazes(env, jax.random.key(args.seed), args.mazes, params)
         extra = jax.vmap(lambda s: privileged(s, args.reach))
         data = label(env, params, states, args.m, args.objective, coord, 40 * size, extra)
         if args.labels:
-            np.savez_compressed(args.labels, **data)
+            np.savez_compressed(args.labels, made_by=np.asarray(made_by), **data)
+    data.pop("made_by", None)
     held = data["maze"] % 4 == 3
     test = {n: x[held] for n, x in data.items()}
     result["labels"] = {
         "examples": int(len(data["teacher"])),
         "held_out": int(held.sum()),
         "teacher_is_greedy": float(np.mean(data["teacher"] == data["greedy"])),
+        "held_out_departures": float(np.mean(test["teacher"] != test["greedy"])),
+        "cached": cached,
         "seconds": time.perf_counter() - start,
+        "beyond_at_held_out_departures": beyond_stats(test),
     }
     print(result["labels"], flush=True)
 
@@ -174,6 +214,11 @@ def main(argv: list[str] | None = None) -> int:
         q = apply(net_params, jnp.asarray(inputs(d, kind)))
         return np.asarray(masked_argmax(q, jnp.asarray(d["mask"]), -1))
 
+    def nll(net_params, d, kind) -> float:
+        q = apply(net_params, jnp.asarray(inputs(d, kind)))
+        logp = jax.nn.log_softmax(jnp.where(jnp.asarray(d["mask"]), q, -1e9), axis=-1)
+        return float(-jnp.mean(jnp.take_along_axis(logp, jnp.asarray(d["teacher"])[:, None], -1)))
+
     rows = [
         {"chooser": "greedy", "kind": "-", "mazes": 0, **agreement(test["greedy"], test)},
         {"chooser": "coord-greedy", "kind": "-", "mazes": 0, **agreement(test["coord"], test)},
@@ -184,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
             **agreement(choose(shipped, test, "seen"), test),
         },
     ]
+    rows[0]["nll"] = base_rate_nll(data["teacher"][~held] == data["greedy"][~held], test)
     train_mazes = np.unique(data["maze"][~held])
-    students = {}
+    students, played = {}, {}
     for seed in seeds:
         for kind in ("seen", "privileged"):
             for share in shares:
@@ -201,16 +247,18 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 row = {"chooser": "student", "kind": kind, "mazes": int(len(use)), "seed": seed}
                 row |= {"examples": int(pick.sum()), **agreement(choose(sp, test, kind), test)}
+                # (train's obs already hold the student's inputs: read them as they are)
+                row |= {"nll": nll(sp, test, kind), "train_nll": nll(sp, train, "seen")}
                 row |= {"loss_last": float(losses[-50:].mean()), "seconds": time.perf_counter() - t}
                 print(row, flush=True)
                 rows.append(row)
-                if share == min(shares):
-                    students.setdefault(kind, sp)
+                if share == min(shares) and kind not in students:  # the first seed, most mazes
+                    students[kind], played[kind] = sp, {"seed": seed, "mazes": int(len(use))}
     result["held_out"] = rows
     write_json(Path(args.out), result)
     cols = [("chooser", "chooser"), ("kind", "inputs"), ("mazes", "training mazes"), ("seed", "seed"),
             ("agreement", "agrees"), ("departures_found", "departures found"),
-            ("false_departures", "false departures")]  # fmt: skip
+            ("false_departures", "false departures"), ("nll", "held-out NLL")]  # fmt: skip
     print(markdown_table(rows, cols))
     if args.test_mazes == 0:
         return 0
@@ -232,6 +280,7 @@ def main(argv: list[str] | None = None) -> int:
             plays[name][f"{m}_vs_greedy"] = plays[name][m] / plays[f"greedy-{k}"][m]
         print(f"{name}: {plays[name]}", flush=True)
     result["plays"] = plays
+    result["played_students"] = played
     write_json(Path(args.out), result)
     cols = [("system", "system"), ("steps_vs_greedy", "steps / greedy"),
             ("makespan_vs_greedy", "makespan / greedy"), ("overlap", "overlap")]  # fmt: skip

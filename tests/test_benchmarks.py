@@ -320,15 +320,16 @@ def test_coordination_sweep_rows_and_bad_input(tmp_path):
     assert coord["sharing"] == "radio" and coord["weight"] == 1.0 and coord["radius"] == 5.0
     assert coord["steps_vs_greedy"] == coord["steps"] / greedy["steps"]
     assert payload["pick"] == coord
-    # Weight 0 is greedy-k: at SPEC's range exactly its walk; --comm-range widens the merges of
-    # the coordinated rows only (what every agent would know with maps merged at any range).
+    # Weight 0 is greedy-k: at SPEC's range exactly its walk; --comm-range sets the merges of the
+    # coordinated rows only (here 0.5: agents merge only on one cell, so the walks change).
     zero = [*argv[:-4], "--weights", "0", "--radii", "5"]
     assert coordination.main([*zero, "--out", str(out)]) == 0
     greedy, coord = json.loads(out.read_text())["rows"]
     assert coord["steps"] == greedy["steps"] and coord["makespan"] == greedy["makespan"]
-    assert coordination.main([*zero, "--comm-range", "1000", "--out", str(tmp_path / "wide.json")]) == 0
+    assert coordination.main([*zero, "--comm-range", "0.5", "--out", str(tmp_path / "wide.json")]) == 0
     greedy, coord = json.loads((tmp_path / "wide.json").read_text())["rows"]
-    assert greedy["comm_range"] == 10.0 and coord["comm_range"] == 1000.0
+    assert greedy["comm_range"] == 10.0 and coord["comm_range"] == 0.5
+    assert (coord["steps"], coord["overlap"]) != (greedy["steps"], greedy["overlap"])
     cases = [
         (["--comm-range", "0"], "--comm-range takes a positive range"),
         (["--sharing", "telepathy"], "--sharing takes maps, intents, radio"),
@@ -402,28 +403,62 @@ def test_information_probe_privileged_counts_by_hand():
     mine[0:3, 0:3] = truth[0:3, 0:3]
     swarm = mine.copy()
     swarm[0:3, 3] = truth[0:3, 3]
+    other = np.zeros((7, 7), np.int8)  # a second agent knows columns 0..4: 1 cell beyond (1, 4)
+    other[0:3, 0:5] = truth[0:3, 0:5]
     state = SimpleNamespace(
         truth=jnp.asarray(truth),
         swarm_map=jnp.asarray(swarm),
-        agents=SimpleNamespace(map=jnp.asarray(mine)[None]),
+        agents=SimpleNamespace(map=jnp.asarray(np.stack([mine, other]))),
         plan=SimpleNamespace(
-            goal=jnp.asarray([[[1, 2], [1, 1]]], jnp.int32), frontier=jnp.asarray([[True, False]])
+            goal=jnp.asarray([[[1, 2], [1, 1]], [[1, 4], [1, 1]]], jnp.int32),
+            frontier=jnp.asarray([[True, False], [True, False]]),
         ),
     )
-    got = np.asarray(probe.privileged(state, 64)) * probe.LOG_SCALE
-    np.testing.assert_allclose(np.expm1(got[0, 0]), [3.0, 2.0], rtol=1e-5)
-    assert np.all(got[0, 1] == 0.0)
+    got = np.expm1(np.asarray(probe.privileged(state, 64)) * probe.LOG_SCALE)
+    np.testing.assert_allclose(got[0, 0], [3.0, 2.0], rtol=1e-5)
+    np.testing.assert_allclose(got[1, 0], [1.0, 1.0], rtol=1e-5)
+    assert np.all(got[:, 1] == 0.0)
     near = np.expm1(np.asarray(probe.privileged(state, 2))[0, 0] * probe.LOG_SCALE)
     np.testing.assert_allclose(near, [2.0, 1.0], rtol=1e-5)
 
 
 def test_information_probe_agreement_by_hand():
-    """Teacher departs from greedy in 2 of 4 decisions; the chooser finds one and departs falsely once."""
+    """The teacher departs from greedy in 3 of 5 decisions; the chooser finds one of them and
+    departs falsely in one of the other two."""
     from benchmarks import swarm_information_probe as probe
 
-    data = {"teacher": np.array([3, 4, 12, 12]), "greedy": np.array([12, 12, 12, 12])}
-    got = probe.agreement(np.array([3, 12, 12, 7]), data)
-    assert got == {"agreement": 0.5, "departures_found": 0.5, "false_departures": 0.5}
+    data = {"teacher": np.array([3, 4, 5, 12, 12]), "greedy": np.array([12, 12, 12, 12, 12])}
+    got = probe.agreement(np.array([3, 12, 6, 12, 7]), data)
+    # the chooser departs 3 times (clusters 3, 6, 7): once to the teacher's cluster
+    assert got == {
+        "agreement": 0.4,
+        "departures_found": 1 / 3,
+        "departure_precision": 1 / 3,
+        "false_departures": 0.5,
+    }
+    assert np.isnan(
+        probe.agreement(np.array([12]), {"teacher": np.array([12]), "greedy": np.array([12])})[
+            "departures_found"
+        ]
+    )
+
+
+def test_information_probe_base_rate_and_beyond_stats_by_hand():
+    """Training decisions keep greedy's cluster 3 times in 4; of two held-out decisions with 3
+    frontier clusters one keeps it (-log 0.75) and one departs (-log(0.25 / 2)). The teacher's
+    cluster has 7 cells beyond it where greedy's has 1."""
+    from benchmarks import swarm_information_probe as probe
+
+    mask = np.zeros((2, 25), bool)
+    mask[:, :3] = True
+    extra = np.zeros((2, 25, 2), np.float32)
+    extra[1, 1, 0], extra[1, 0, 0] = np.log1p(7.0) / probe.LOG_SCALE, np.log1p(1.0) / probe.LOG_SCALE
+    held = {"teacher": np.array([0, 1]), "greedy": np.array([0, 0]), "mask": mask, "extra": extra}
+    got = probe.base_rate_nll(np.array([True, True, True, False]), held)
+    assert abs(got - (-np.log(0.75) - np.log(0.125)) / 2) < 1e-9
+    stats = probe.beyond_stats(held)
+    assert abs(stats["teacher_mean"] - 7.0) < 1e-4 and abs(stats["greedy_mean"] - 1.0) < 1e-4
+    assert stats["teacher_more"] == 1.0 and stats["teacher_fewer"] == 0.0
 
 
 def test_information_probe_refuses_bad_input(tmp_path):
@@ -432,11 +467,14 @@ def test_information_probe_refuses_bad_input(tmp_path):
     from benchmarks import swarm_information_probe as probe
 
     out = tmp_path / "p.json"
+    other = tmp_path / "other.npz"
+    np.savez(other, made_by=np.asarray("15,2,4,4,both,64,0,/elsewhere"), teacher=np.zeros(1))
     for argv, match in (
         (["--objective", "x"], "--objective takes"),
         (["--mazes", "3"], "--mazes 4"),
         (["--reach", "0"], "must be positive"),
         (["--shares", "0"], "--shares takes positive integers"),
+        (["--labels", str(other)], "holds other labels"),
         (["--model", str(tmp_path / "none")], "model directory not found"),
     ):
         with pytest.raises(SystemExit, match=match):
