@@ -24,9 +24,11 @@ probe separates the two:
 3. **plays**: the students fitted to all the mazes play eval.py's first ``--test-mazes`` test
    mazes beside greedy-k and the shipped MARS-k (the privileged student reads the truth in play).
 
-Reading: if the privileged student finds the departures (and plays past greedy-k) while the
-seen one does not at any data size, what the teacher uses is where the unknown maze leads, which
-the agent's sensors cannot give it; if both improve with data, the examples were too few.
+Reading: if the privileged student finds the departures (and plays past coord-greedy-k) while
+the seen one does not at any data size, what the teacher uses is where the unknown maze leads,
+which the agent's sensors cannot give it; if both improve with data, the examples were too few;
+if neither does (docs/training.md, "Information or examples?"), the teacher's choice is not a
+function of these per-cluster numbers, seen or privileged, that this fit can find.
 
 JSON to ``benchmarks/results/swarm_information_probe.json``.
 """
