@@ -47,8 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import ROOT, load_swarm_model, machine, markdown_table, write_json  # noqa: E402
-from benchmarks.coordination import summary  # noqa: E402
-from benchmarks.swarm_teacher_probe import label, train_student  # noqa: E402
+from benchmarks.swarm_teacher_probe import label, play, train_student  # noqa: E402
 
 PRIVILEGED = ("beyond", "beyond_new")  # log1p(cells) / LOG_SCALE
 LOG_SCALE = 8.0
@@ -118,15 +117,14 @@ def beyond_stats(data: dict) -> dict[str, float]:
     """At the decisions where the teacher departs from greedy: the mean ``beyond`` count (cells)
     of the teacher's and greedy's clusters, and how often the teacher's has more or fewer."""
     departs = data["teacher"] != data["greedy"]
+    names = ("teacher_mean", "greedy_mean", "teacher_more", "teacher_fewer")
+    if not departs.any():
+        return dict.fromkeys(names, float("nan"))
     rows = np.arange(len(departs))[departs]
     cells = np.expm1(data["extra"][..., 0] * LOG_SCALE)
     teacher, greedy = cells[rows, data["teacher"][departs]], cells[rows, data["greedy"][departs]]
-    return {
-        "teacher_mean": float(teacher.mean()) if departs.any() else float("nan"),
-        "greedy_mean": float(greedy.mean()) if departs.any() else float("nan"),
-        "teacher_more": float(np.mean(teacher > greedy)) if departs.any() else float("nan"),
-        "teacher_fewer": float(np.mean(teacher < greedy)) if departs.any() else float("nan"),
-    }
+    values = (teacher.mean(), greedy.mean(), np.mean(teacher > greedy), np.mean(teacher < greedy))
+    return {name: float(v) for name, v in zip(names, values)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -274,13 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         "student (seen)": (env, policies.q_argmax(network, students["seen"], env, True)),
         "student (privileged)": (env, privileged_policy(network, students["privileged"], env, args.reach)),
     }
-    plays = {}
-    for name, (e, policy) in systems.items():
-        out, seconds = evaluation.timed_rollout(e, policy, key, args.test_mazes, params)
-        plays[name] = summary(out) | {"wall_s": seconds}
-        for m in ("steps", "makespan"):
-            plays[name][f"{m}_vs_greedy"] = plays[name][m] / plays[f"greedy-{k}"][m]
-        print(f"{name}: {plays[name]}", flush=True)
+    plays = play(systems, key, args.test_mazes, params, f"greedy-{k}")
     result["plays"] = plays
     result["played_students"] = played
     write_json(Path(args.out), result)

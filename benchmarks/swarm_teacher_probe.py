@@ -119,6 +119,22 @@ def picks(config, net_params, data) -> np.ndarray:
     return np.asarray(masked_argmax(q, jnp.asarray(data["mask"]), -1))
 
 
+def play(systems: dict, key, mazes: int, params, base: str) -> dict[str, dict]:
+    """Each of ``systems`` (name -> (env, policy)) on the same ``mazes`` mazes drawn from ``key``:
+    ``summary`` of its episodes, the rollout's seconds, and its steps and makespan over those of
+    the system named ``base`` (the first played)."""
+    from mars_jax import evaluation
+
+    rows = {}
+    for name, (env, policy) in systems.items():
+        out, seconds = evaluation.timed_rollout(env, policy, key, mazes, params)
+        rows[name] = summary(out) | {"wall_s": seconds}
+        for m in ("steps", "makespan"):
+            rows[name][f"{m}_vs_greedy"] = rows[name][m] / rows[base][m]
+        print(f"{name}: {rows[name]}", flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="benchmarks/swarm_teacher_probe.py", description=__doc__.split("\n\n")[0]
@@ -214,14 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             for n, sp in students.items()
         },
     }
-    rows = {}
-    for name, (e, policy) in systems.items():
-        out, seconds = evaluation.timed_rollout(e, policy, key, args.test_mazes, params)
-        rows[name] = summary(out) | {"wall_s": seconds}
-        base = rows[f"greedy-{k}"]
-        for m in ("steps", "makespan"):
-            rows[name][f"{m}_vs_greedy"] = rows[name][m] / base[m]
-        print(f"{name}: {rows[name]}", flush=True)
+    rows = play(systems, key, args.test_mazes, params, f"greedy-{k}")
     result["plays"] = rows
     write_json(Path(args.out), result)
     columns = [("system", "system"), ("steps", "steps"), ("steps_vs_greedy", "/ greedy"),
