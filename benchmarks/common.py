@@ -118,6 +118,46 @@ def run_with_library_of(rev: str, script: str, argv: list[str], this_script: boo
         return json.loads(out.read_text())
 
 
+def load_library(rev: str | None, modules: tuple[str, ...]) -> dict:
+    """This tree's ``mars_jax`` modules named in ``modules`` (``rev`` None), or git revision
+    ``rev``'s (exported by ``git archive``), imported under their own names and then taken out of
+    ``sys.modules``, so that both libraries live in one process and can be timed call by call
+    in alternation. The export stays on disk until the process ends."""
+    import atexit
+    import importlib
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    if rev is None:
+        return {name: importlib.import_module(f"mars_jax.{name}") for name in modules}
+    tmp = tempfile.mkdtemp(prefix="mars_jax_")
+    atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # the modules stay loaded till then
+    export = ["git", "-C", str(ROOT), "archive", rev, "mars_jax"]
+    archive = subprocess.run(export, capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
+    ours = {k: sys.modules.pop(k) for k in list(sys.modules) if k == "mars_jax" or k.startswith("mars_jax.")}
+    sys.path.insert(0, tmp)
+    try:
+        lib = {name: importlib.import_module(f"mars_jax.{name}") for name in modules}
+    finally:
+        sys.path.remove(tmp)
+        for k in [k for k in sys.modules if k == "mars_jax" or k.startswith("mars_jax.")]:
+            del sys.modules[k]
+        sys.modules.update(ours)
+    return lib
+
+
+def file_at(rev: str, path: str) -> str | None:
+    """The text of ``path`` (from the repository root) at git revision ``rev``; None where
+    ``rev`` has no such file."""
+    import subprocess
+
+    shown = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{path}"], capture_output=True, text=True)
+    return shown.stdout if shown.returncode == 0 else None
+
+
 def load_swarm_model(path: str | Path, prog: str):
     """(config, params) of the swarm model in ``path``, checked to be one; a one-line
     ``SystemExit`` naming ``prog`` otherwise (a missing or damaged directory, a single-agent model)."""

@@ -26,13 +26,8 @@ median of the per-pair ratios. Both must end in the same states (checked, bit fo
 from __future__ import annotations
 
 import argparse
-import atexit
-import importlib
-import shutil
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -41,6 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from benchmarks import common  # noqa: E402
 from benchmarks.common import ROOT, check_revision, machine, markdown_table, write_json  # noqa: E402
 
 MODULES = ("checkpoint", "env", "evaluation", "policies", "rollout")
@@ -48,25 +44,9 @@ PARTS = ("plans", "+observe", "+network", "rl", "greedy", "forward")
 
 
 def load_library(rev: str | None) -> dict:
-    """This tree's ``mars_jax`` modules (``rev`` None), or git revision ``rev``'s imported under
-    their own names and then taken out of ``sys.modules``, so both live in one process."""
-    if rev is None:
-        return {name: importlib.import_module(f"mars_jax.{name}") for name in MODULES}
-    tmp = tempfile.mkdtemp(prefix="decision_")
-    atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # the modules stay loaded till then
-    export = ["git", "-C", str(ROOT), "archive", rev, "mars_jax"]
-    archive = subprocess.run(export, capture_output=True, check=True)
-    subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-    ours = {k: sys.modules.pop(k) for k in list(sys.modules) if k == "mars_jax" or k.startswith("mars_jax.")}
-    sys.path.insert(0, tmp)
-    try:
-        lib = {name: importlib.import_module(f"mars_jax.{name}") for name in MODULES}
-    finally:
-        sys.path.remove(tmp)
-        for k in [k for k in sys.modules if k == "mars_jax" or k.startswith("mars_jax.")]:
-            del sys.modules[k]
-        sys.modules.update(ours)
-    return lib
+    """This tree's modules of ``MODULES`` (``rev`` None), or git revision ``rev``'s beside them
+    (``common.load_library``)."""
+    return common.load_library(rev, MODULES)
 
 
 def round_functions(lib: dict, model: str, size: int, k: int, num_envs: int, warm_rounds: int, seed: int):

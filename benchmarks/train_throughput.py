@@ -1,22 +1,29 @@
-"""Trainer throughput: env steps/s and gradient steps/s at several batch sizes, the Q-network's
-FLOP rate beside a matrix-multiply peak measured in the same run, and the CNN implementations.
+"""Trainer throughput: the config's whole training iteration, its collect and its gradient steps
+at several batch sizes; the Q-network's FLOP rate beside a matrix-multiply peak measured in the
+same run, and the CNN implementations.
 
     python benchmarks/train_throughput.py                      # envs 64, 512, 2048 at 50x50
+    python benchmarks/train_throughput.py --num-envs 512 --skip-network --baseline main
     python benchmarks/train_throughput.py --num-envs 512 --config configs/paper.yaml
 
-Timed (median of repeats after a warm-up call, compilation excluded):
-- "collect": one batched env step with epsilon-greedy acting (network forward on num_envs
-  observations + ``ExplorationEnv.step``), i.e. an iteration with no gradient step;
-- "learn": one gradient step (Double DQN loss: forward on s, forward on s' with the online and
-  target nets, backward), from the config's batch size (an iteration with 8 gradient steps
-  less a collect-only one, over 8);
+Timed (median of repeats after warm-up calls, compilation excluded), with the trainer's own
+jitted programs and the state donated as in training:
+- "iteration": the config's whole iteration: ``env_steps_per_iter`` batched env steps
+  (epsilon-greedy acting: the network's forward pass on num_envs observations, then
+  ``ExplorationEnv.step``) into the replay buffer, then ``grad_steps_per_iter`` gradient steps
+  (Double DQN loss: forward on s, on s' with the online and target nets, backward, Adam);
+- "collect": the same iteration without its gradient steps;
+- "learn": one gradient step, (iteration - collect) / grad_steps_per_iter;
 - the Q-networks side by side (the paper's CNN at two widths, the cluster-aligned network on a
   map and on features): forward at num_envs, gradient at the batch size;
 - the paper's CNN alone, for each implementation (im2col + matmul vs XLA's convolution) and
   dtype, with FLOP rates from XLA's cost analysis.
-``--baseline REV`` also times the trainer rows with git revision REV's ``mars_jax`` (this
-script, REV's library, one after the other in the same run) and reports the ratio.
-JSON to benchmarks/results/train_throughput.json.
+``--baseline REV`` also builds the trainer of git revision REV's ``mars_jax`` (exported by
+``git archive`` and imported beside this tree's, with REV's version of the config file where it
+has one) and times both in alternation, call by call, in this one process; the ratios
+this / REV are the medians of the per-pair ratios (below 1: this tree is faster). Time any change
+to the trainer's path, the env or the networks this way against the previous main before it is
+committed. JSON to benchmarks/results/train_throughput.json.
 """
 
 from __future__ import annotations
@@ -28,14 +35,17 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import (  # noqa: E402
+    ROOT,
     check_revision,
+    file_at,
+    load_library,
     machine,
     markdown_table,
-    run_with_library_of,
     time_jax,
     write_json,
 )
@@ -134,46 +144,76 @@ def network_comparison(cfg: dqn.DQNConfig, num_envs: int, repeats: int) -> list[
     return rows
 
 
-def time_donated(fn, state, repeats: int):
-    """Median wall time (s) of ``state = fn(state)[0]`` (``fn`` donates its argument) after a
-    warm-up call; returns it and the last state."""
-    import statistics
+TRAINER_MODULES = ("config", "dqn")
+
+
+def trainer_programs(lib: dict, values: dict, num_envs: int) -> dict:
+    """The two programs of one library's trainer at ``num_envs`` and the state they share:
+    ``collect`` (an iteration without gradient steps: ``env_steps_per_iter`` batched env steps
+    into the buffer) and ``iteration`` (the config's whole iteration: those env steps, then
+    ``grad_steps_per_iter`` gradient steps, learning from the first call on). Both are jitted as
+    the trainer runs them, the state donated (else every call would copy the replay buffer)."""
+    config_lib, dqn_lib = lib["config"], lib["dqn"]
+    base = config_lib.build(values)
+    cfg = dataclasses.replace(base, num_envs=num_envs, buffer_size=max(base.buffer_size, num_envs))
+    collect_cfg = dataclasses.replace(cfg, grad_steps_per_iter=0)
+    learn_cfg = dataclasses.replace(cfg, learning_starts=0)
+    state = jax.jit(dqn_lib.make_init(collect_cfg))(jax.random.key(0))
+    collect = jax.jit(dqn_lib.make_iteration(collect_cfg), donate_argnums=0)
+    iteration = jax.jit(dqn_lib.make_iteration(learn_cfg), donate_argnums=0)
+    for _ in range(3):  # a few steps into the mazes, and both programs compiled
+        state = collect(state)[0]
+    state = jax.block_until_ready(iteration(state)[0])
+    return {"config": cfg, "state": state, "collect": collect, "iteration": iteration}
+
+
+def time_trainers(libs: dict, values: dict, num_envs: int, repeats: int) -> dict:
+    """Median ms of each library's ``collect`` and ``iteration`` (``trainer_programs``), timed
+    call by call in alternation, so that the machine's drift falls on every library alike.
+    Returns {name: {"collect": [s, ...], "iteration": [s, ...], "config": its DQNConfig}}."""
     import time
 
-    state = jax.block_until_ready(fn(state)[0])
-    times = []
+    built = {name: trainer_programs(lib, values[name], num_envs) for name, lib in libs.items()}
+    times = {name: {"collect": [], "iteration": []} for name in built}
     for _ in range(repeats):
-        start = time.perf_counter()
-        state = jax.block_until_ready(fn(state)[0])
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), state
+        for program in ("collect", "iteration"):
+            for name, b in built.items():
+                start = time.perf_counter()
+                b["state"] = jax.block_until_ready(b[program](b["state"])[0])
+                times[name][program].append(time.perf_counter() - start)
+    for name, b in built.items():
+        times[name]["config"] = b["config"]
+    return times
 
 
-def trainer_row(cfg: dqn.DQNConfig, repeats: int) -> dict:
-    """Time a collect-only iteration of the real trainer and one with 8 gradient steps; a
-    gradient step costs an eighth of the difference (8 steps keep it above the timing noise)."""
-    collect_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=0)
-    learn_cfg = dataclasses.replace(cfg, env_steps_per_iter=1, grad_steps_per_iter=8, learning_starts=0)
-    state = jax.jit(dqn.make_init(collect_cfg))(jax.random.key(0))
-    # The state is donated, as in training (one ``lax.scan`` over iterations): without it every
-    # call would copy the replay buffer (hundreds of MB) into a fresh output.
-    collect = jax.jit(dqn.make_iteration(collect_cfg), donate_argnums=0)
-    full = jax.jit(dqn.make_iteration(learn_cfg), donate_argnums=0)
-    for _ in range(3):  # a few steps into the mazes
-        state, _ = collect(state)
-    t_collect, state = time_donated(collect, state, repeats)
-    t_full, state = time_donated(full, state, repeats)
-    t_learn = max(t_full - t_collect, 1e-9) / 8
+def trainer_row(times: dict) -> dict:
+    """One library's figures from ``time_trainers``: collect and iteration ms (medians), a
+    gradient step's ms (the iteration less the collect, over its gradient steps), env steps/s."""
+    import statistics
+
+    cfg = times["config"]
+    collect, iteration = (statistics.median(times[p]) for p in ("collect", "iteration"))
+    learn = max(iteration - collect, 1e-9) / max(cfg.grad_steps_per_iter, 1)
+    steps = cfg.env_steps_per_iter * cfg.num_envs * getattr(cfg, "num_agents", 1)
     return dict(
         num_envs=cfg.num_envs,
         size=cfg.size,
         batch_size=cfg.batch_size,
-        collect_ms=t_collect * 1e3,
-        env_steps_per_s=cfg.num_envs / t_collect,
-        learn_ms=t_learn * 1e3,
-        grad_steps_per_s=1.0 / t_learn,
-        config_iteration_ms=(cfg.env_steps_per_iter * t_collect + cfg.grad_steps_per_iter * t_learn) * 1e3,
+        grad_steps_per_iter=cfg.grad_steps_per_iter,
+        collect_ms=collect * 1e3,
+        env_steps_per_s=steps / collect,
+        learn_ms=learn * 1e3,
+        grad_steps_per_s=1.0 / learn,
+        config_iteration_ms=iteration * 1e3,
+        iterations_per_s=1.0 / iteration,
     )
+
+
+def paired_ratio(ours: list[float], theirs: list[float]) -> float:
+    """The median of the per-pair ratios ours / theirs (calls timed one after the other)."""
+    import statistics
+
+    return statistics.median(a / b for a, b in zip(ours, theirs, strict=True))
 
 
 def main(argv=None) -> int:
@@ -185,17 +225,17 @@ def main(argv=None) -> int:
     parser.add_argument("--skip-network", action="store_true", help="only the trainer rows")
     parser.add_argument("--out", default="benchmarks/results/train_throughput.json")
     parser.add_argument(
-        "--baseline", metavar="REV", help="also time the trainer rows with git revision REV's library"
+        "--baseline", metavar="REV", help="also time git revision REV's trainer, interleaved with this tree's"
     )
     args = parser.parse_args(argv)
     try:
         nums = int_list(args.num_envs, "--num-envs")
         if args.repeats < 1:
             raise ValueError("--repeats must be at least 1")
-        values = config_lib.load_yaml(args.config)
+        base_values = config_lib.load_yaml(args.config)
         if args.size is not None:
-            values["size"] = args.size
-        base = config_lib.build(values)
+            base_values["size"] = args.size
+        base = config_lib.build(base_values)
         if args.baseline and not check_revision(args.baseline):
             raise ValueError(f"--baseline {args.baseline} is not a git revision")
     except ValueError as err:
@@ -207,27 +247,44 @@ def main(argv=None) -> int:
     print(f"  matmul peak (2048^2 float32): {peak / 1e9:.0f} GFLOP/s", flush=True)
     payload = {"benchmark": "train_throughput", "machine": info, "args": vars(args)}
     payload["matmul_gflops"] = peak / 1e9
-    baseline = {}
+    libs = {"this": load_library(None, TRAINER_MODULES)}
+    values = {"this": base_values}
     if args.baseline:
-        argv_base = ["--config", args.config, "--num-envs", args.num_envs, "--repeats", str(args.repeats)]
-        argv_base += ["--skip-network"] + (["--size", str(args.size)] if args.size is not None else [])
-        old = run_with_library_of(args.baseline, "benchmarks/train_throughput.py", argv_base)
-        baseline = {r["num_envs"]: r["env_steps_per_s"] for r in old["trainer"]}
+        libs[args.baseline] = load_library(args.baseline, TRAINER_MODULES)
+        config_path = Path(args.config).resolve()
+        inside = config_path.is_relative_to(ROOT)
+        # the config as that revision had it (this tree's where it had none)
+        theirs = file_at(args.baseline, config_path.relative_to(ROOT).as_posix()) if inside else None
+        values[args.baseline] = dict(base_values) if theirs is None else yaml.safe_load(theirs)
+        if args.size is not None:
+            values[args.baseline]["size"] = args.size
     rows = []
     for n in nums:
-        cfg = dataclasses.replace(base, num_envs=n, buffer_size=max(base.buffer_size, n))
-        row = trainer_row(cfg, args.repeats)
-        if n in baseline:
-            row["baseline_env_steps_per_s"] = baseline[n]
-            row["speedup_vs_baseline"] = row["env_steps_per_s"] / baseline[n]
+        times = time_trainers(libs, values, n, args.repeats)
+        row = trainer_row(times["this"])
+        if args.baseline:
+            old = trainer_row(times[args.baseline])
+            row.update({f"baseline_{k}": v for k, v in old.items() if k.endswith(("_ms", "_per_s"))})
+            ours, theirs = times["this"], times[args.baseline]
+            row["iteration_vs_baseline"] = paired_ratio(ours["iteration"], theirs["iteration"])
+            row["collect_vs_baseline"] = paired_ratio(ours["collect"], theirs["collect"])
         rows.append(row)
         payload["trainer"] = rows
         write_json(args.out, payload)
-        print(
+        line = (
             f"  envs={n:<5} collect {row['collect_ms']:7.1f} ms ({row['env_steps_per_s']:8.0f} env steps/s)  "
-            f"learn {row['learn_ms']:7.1f} ms ({row['grad_steps_per_s']:5.1f} grad steps/s)",
-            flush=True,
+            f"learn {row['learn_ms']:7.1f} ms ({row['grad_steps_per_s']:5.1f} grad steps/s)  "
+            f"iteration {row['config_iteration_ms']:7.1f} ms"
         )
+        if args.baseline:
+            line += (
+                f"\n  {args.baseline:>10s}: collect {row['baseline_collect_ms']:7.1f} ms, learn "
+                f"{row['baseline_learn_ms']:7.1f} ms, "
+                f"iteration {row['baseline_config_iteration_ms']:7.1f} ms; "
+                f"this / {args.baseline}: iteration {row['iteration_vs_baseline']:.3f}, "
+                f"collect {row['collect_vs_baseline']:.3f}"
+            )
+        print(line, flush=True)
     if not args.skip_network:
         n_fwd = 512 if 512 in nums else nums[0]
         payload["networks"] = network_comparison(base, n_fwd, args.repeats)
@@ -248,8 +305,10 @@ def main(argv=None) -> int:
             ]
             + (
                 [
+                    ("baseline_config_iteration_ms", f"ms per iteration at {args.baseline}"),
+                    ("iteration_vs_baseline", "iteration this / baseline"),
                     ("baseline_env_steps_per_s", f"env steps/s at {args.baseline}"),
-                    ("speedup_vs_baseline", "x"),
+                    ("collect_vs_baseline", "collect this / baseline"),
                 ]
                 if args.baseline
                 else []

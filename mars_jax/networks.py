@@ -96,6 +96,39 @@ class QNetwork(nn.Module):
         return nn.Dense(self.num_actions, dtype=self.dtype)(x).astype(jnp.float32)
 
 
+_GRID_LAYOUT = ("NHWC", "HWIO", "NHWC")
+
+
+def _same_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    return jax.lax.conv_general_dilated(x, kernel, (1, 1), "SAME", dimension_numbers=_GRID_LAYOUT)
+
+
+@jax.custom_vjp
+def grid_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """float32[B, S, S, C], float32[3, 3, C, F] -> float32[B, S, S, F]: XLA's SAME 3x3 convolution,
+    with a gradient of our own. XLA:CPU runs the two convolutions of its own gradient 10-20x
+    slower inside a loop body (``lax.scan``, where every training step runs) than outside one;
+    its forward convolution keeps its speed there. So the kernel's gradient is the padded
+    patches' matrix product with the output's, and the input's is a forward convolution with
+    the flipped, transposed kernel: the same numbers to float rounding (about 1e-6)."""
+    return _same_conv(x, kernel)
+
+
+def _grid_conv_forward(x: jax.Array, kernel: jax.Array):
+    return _same_conv(x, kernel), (x, kernel)
+
+
+def _grid_conv_backward(saved, dy: jax.Array):
+    x, kernel = saved
+    cols = patches(jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0))), 3, 1)  # [B, S, S, 9 C]
+    d_kernel = cols.reshape(-1, cols.shape[-1]).T @ dy.reshape(-1, dy.shape[-1])
+    d_x = _same_conv(dy, jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2))
+    return d_x, d_kernel.reshape(kernel.shape)
+
+
+grid_conv.defvjp(_grid_conv_forward, _grid_conv_backward)
+
+
 class GridConv(nn.Module):
     """A SAME 3x3 convolution on the clusters' grid [B, S, S, C] -> [B, S, S, features], with
     the parameters of a ``Dense`` over the flattened 3x3 patches (kernel [9 C, features] in
@@ -113,9 +146,7 @@ class GridConv(nn.Module):
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (9 * c, self.features), jnp.float32)
         bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
         if self.implementation == "xla":
-            hwio = kernel.reshape(3, 3, c, self.features)
-            layout = ("NHWC", "HWIO", "NHWC")
-            y = jax.lax.conv_general_dilated(h, hwio, (1, 1), "SAME", dimension_numbers=layout)
+            y = grid_conv(h, kernel.reshape(3, 3, c, self.features))
         elif self.implementation == "im2col":
             y = patches(jnp.pad(h, ((0, 0), (1, 1), (1, 1), (0, 0))), 3, 1) @ kernel
         else:

@@ -49,11 +49,15 @@ def test_train_throughput_benchmark_writes_json(tmp_path, capsys):
     tiny = dict(size=15, num_envs=4, maze_bank=4, buffer_size=64, batch_size=8, features=[2, 4])
     config.write_text(yaml.safe_dump(tiny))
     out = tmp_path / "train.json"
-    argv = ["--config", str(config), "--num-envs", "4", "--repeats", "1", "--skip-network", "--out", str(out)]
-    assert train_throughput.main(argv) == 0
+    argv = ["--config", str(config), "--num-envs", "4", "--repeats", "2", "--skip-network", "--out", str(out)]
+    # --baseline: the whole iteration of another revision's trainer, timed beside this tree's
+    assert train_throughput.main([*argv, "--baseline", "HEAD"]) == 0
     payload = json.loads(out.read_text())
     (row,) = payload["trainer"]
     assert row["num_envs"] == 4 and row["env_steps_per_s"] > 0 and row["grad_steps_per_s"] > 0
+    assert row["config_iteration_ms"] > row["collect_ms"] > 0 and row["grad_steps_per_iter"] == 2
+    assert row["baseline_config_iteration_ms"] > row["baseline_collect_ms"] > 0
+    assert row["iteration_vs_baseline"] > 0 and row["collect_vs_baseline"] > 0
     assert payload["matmul_gflops"] > 0
     assert train_throughput.main(["--num-envs", "0", "--out", str(tmp_path / "x.json")]) == 2
     assert "--num-envs" in capsys.readouterr().err and not (tmp_path / "x.json").exists()

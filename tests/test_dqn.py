@@ -12,6 +12,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from tiny import OPTIMISED, small_config
 
@@ -189,6 +190,65 @@ def test_cluster_network_grid_layers_as_convolution_equal_the_patches():
     np.testing.assert_array_equal(np.argmax(q, -1), np.argmax(q_cols, -1))
     with pytest.raises(ValueError, match="implementation must be one of"):
         networks.ClusterQNetwork(implementation="fft").init(jax.random.key(0), obs[:1])
+
+
+def test_grid_conv_gradient_equals_autodiff_of_the_convolution():
+    """``grid_conv``'s own gradient (patches for the kernel, a flipped convolution for the input)
+    equals JAX's autodiff of the plain convolution and of the patches' product, outside a loop
+    and inside ``lax.scan`` (where the trainer's gradient steps run)."""
+    x = jax.random.normal(jax.random.key(0), (7, 5, 5, 6))
+    kernel = jax.random.normal(jax.random.key(1), (3, 3, 6, 4))
+    weight = jax.random.normal(jax.random.key(2), (7, 5, 5, 4))  # a loss that weighs every output
+    plain = lambda x, k: networks._same_conv(x, k)
+    cols = lambda x, k: (
+        networks.patches(jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0))), 3, 1) @ k.reshape(-1, 4)
+    )
+
+    def grads(conv):
+        return jax.grad(lambda x, k: jnp.sum(weight * jnp.tanh(conv(x, k))), argnums=(0, 1))
+
+    def in_scan(conv):
+        def body(carry, _):
+            return carry, grads(conv)(*carry)
+
+        return lambda x, k: jax.tree_util.tree_map(lambda g: g[-1], jax.lax.scan(body, (x, k), None, 2)[1])
+
+    ours = jax.jit(grads(networks.grid_conv))(x, kernel)
+    np.testing.assert_allclose(networks.grid_conv(x, kernel), plain(x, kernel), rtol=1e-6, atol=1e-6)
+    for reference in (grads(plain), grads(cols), in_scan(plain)):
+        for a, b in zip(ours, jax.jit(reference)(x, kernel), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    for a, b in zip(jax.jit(in_scan(networks.grid_conv))(x, kernel), ours, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    # The whole network's gradient: the convolution's equals the patches' (one parameter tree).
+    obs = jax.random.uniform(jax.random.key(3), (32, 25, 12), minval=-1.0, maxval=1.0)
+    conv_net, cols_net = (networks.ClusterQNetwork(width=16, implementation=i) for i in ("xla", "im2col"))
+    params = conv_net.init(jax.random.key(0), obs[:1])
+    loss = lambda net: jax.grad(lambda p: jnp.sum(jnp.sin(net.apply(p, obs))))
+    chex.assert_trees_all_close(loss(conv_net)(params), loss(cols_net)(params), rtol=1e-4, atol=1e-5)
+
+
+def test_optimizer_clips_the_global_gradient_norm():
+    """``dqn.optimizer``: an update on a gradient of norm 1000 equals the update on the same
+    gradient scaled to ``max_grad_norm``. (After a first small step, so that Adam's moments have
+    a history: a first Adam step alone is nearly blind to the gradient's scale.)"""
+    cfg = dqn.DQNConfig(max_grad_norm=10.0)
+    tx = dqn.optimizer(cfg)
+    params = {"a": jnp.zeros((3, 4)), "b": jnp.zeros(5)}
+    direction = {"a": jnp.arange(12.0).reshape(3, 4) - 5.0, "b": jnp.linspace(-2.0, 3.0, 5)}
+    norm = optax.global_norm(direction)
+    scaled = lambda s: jax.tree_util.tree_map(lambda g: g * (s / norm), direction)
+    state = tx.update(jax.tree_util.tree_map(lambda g: 0.01 * jnp.ones_like(g), params), tx.init(params))[1]
+    big, clipped, small = (tx.update(scaled(s), state, params)[0] for s in (1000.0, 10.0, 1.0))
+    chex.assert_trees_all_close(big, clipped, rtol=1e-5)
+    # the check can fail: an unclipped gradient of another norm moves Adam elsewhere
+    assert not np.allclose(clipped["a"], small["a"], rtol=1e-2)
+    unclipped = optax.adam(cfg.learning_rate)
+    u_state = unclipped.update(
+        jax.tree_util.tree_map(lambda g: 0.01 * jnp.ones_like(g), params), unclipped.init(params)
+    )[1]
+    u_big, u_clipped = (unclipped.update(scaled(s), u_state, params)[0] for s in (1000.0, 10.0))
+    assert not np.allclose(u_big["a"], u_clipped["a"], rtol=1e-2)
 
 
 @pytest.mark.parametrize("network", [networks.QNetwork, networks.ClusterQNetwork])
