@@ -94,30 +94,6 @@ def check_revision(rev: str) -> bool:
     return subprocess.run(probe, capture_output=True).returncode == 0
 
 
-def run_with_library_of(rev: str, script: str, argv: list[str], this_script: bool = True) -> dict:
-    """Run benchmark ``script`` (a path from the repository root) with git revision ``rev``'s
-    ``mars_jax`` (exported by ``git archive``), in a subprocess: this tree's ``benchmarks/``
-    copied over REV's when ``this_script``, else REV's own script. ``argv`` must not name
-    ``--out``. Returns the JSON payload it wrote."""
-    import shutil
-    import subprocess
-    import sys
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as tmp:
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
-        subprocess.run(["tar", "-x", "-C", tmp], input=archive.stdout, check=True)
-        if this_script:
-            shutil.rmtree(Path(tmp) / "benchmarks", ignore_errors=True)
-            shutil.copytree(ROOT / "benchmarks", Path(tmp) / "benchmarks")
-        out = Path(tmp) / "baseline.json"
-        cmd = [sys.executable, script, *argv, "--out", str(out)]
-        print(f"baseline {rev}: {' '.join(cmd[1:-2])}", flush=True)
-        env = {**os.environ, "PYTHONPATH": tmp}
-        subprocess.run(cmd, cwd=tmp, env=env, check=True, stdout=subprocess.DEVNULL)
-        return json.loads(out.read_text())
-
-
 def load_library(rev: str | None, modules: tuple[str, ...]) -> dict:
     """This tree's ``mars_jax`` modules named in ``modules`` (``rev`` None), or git revision
     ``rev``'s (exported by ``git archive``), imported under their own names and then taken out of

@@ -8,9 +8,11 @@ call (compilation excluded), median of repeats. Reference: ``mars_jax.testing.re
 on the first mazes of the same batch, the same rounds. Decisions are counted from the agents'
 metrics (an agent that has finished its maze stops deciding). JSON to benchmarks/results/.
 
-``--baseline REV`` also runs this script of git revision REV (its own ``mars_jax``, exported
-with ``git archive`` to a temporary directory) on the same settings, one after the other in the
-same run, and reports the JAX rate of this tree over REV's beside the reference ratio.
+``--baseline REV`` also builds the same rounds with git revision REV's ``mars_jax`` (exported
+with ``git archive`` and imported beside this tree's in this process), on the same mazes, and
+times both in alternation, call by call, so that the machine's drift falls on both alike; it
+checks that both make the same decisions and reports this tree's rate over REV's as the median
+of the per-pair ratios.
 """
 
 from __future__ import annotations
@@ -29,21 +31,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import (  # noqa: E402
     check_revision,
+    load_library,
     machine,
     markdown_table,
-    run_with_library_of,
     write_json,
 )
 from mars_jax import maze, rollout  # noqa: E402
 from mars_jax.cli import int_list  # noqa: E402
 from mars_jax.env import GREEDY, SwarmEnv  # noqa: E402
+
+MODULES = ("env", "rollout")  # what a revision's library lends the timing (``load_library``)
 from mars_jax.testing import reference  # noqa: E402
 
 
-def jax_rate(env: SwarmEnv, num_envs: int, rounds: int, repeats: int, seed: int) -> tuple[float, object]:
+def round_runner(lib: dict, size: int, k: int, num_envs: int, rounds: int, seed: int):
+    """(run, states) of one library (``lib``: its ``env`` and ``rollout`` modules): ``run`` plays
+    ``rounds`` greedy rounds of ``jit(vmap(SwarmEnv.play_round))`` from the fresh mazes ``states``
+    (compiled and warmed up here)."""
+    env = lib["env"].SwarmEnv(size=size, num_agents=k)
     params = env.default_params
-    k = env.cfg.num_agents
-    actions = jnp.full((num_envs, k), GREEDY, jnp.int32)
+    actions = jnp.full((num_envs, k), lib["env"].GREEDY, jnp.int32)
     play = jax.vmap(env.play_round, in_axes=(0, 0, None))
 
     @jax.jit
@@ -53,15 +60,27 @@ def jax_rate(env: SwarmEnv, num_envs: int, rounds: int, repeats: int, seed: int)
 
         return jax.lax.fori_loop(0, rounds, body, states)
 
-    states = rollout.new_mazes(env, jax.random.key(seed), num_envs, params)
+    states = lib["rollout"].new_mazes(env, jax.random.key(seed), num_envs, params)
     jax.block_until_ready(run(states))  # compile and warm up
-    times, decisions = [], 0
+    return run, states
+
+
+def jax_rates(libs: dict, size: int, k: int, num_envs: int, rounds: int, repeats: int, seed: int) -> dict:
+    """Each library's greedy rounds on the same fresh mazes, timed in alternation call by call:
+    {name: (decisions/s from the median time, [seconds per call], states)}. The libraries
+    should make the same decisions (a warning says where they do not: they do other work)."""
+    built = {name: round_runner(lib, size, k, num_envs, rounds, seed) for name, lib in libs.items()}
+    times = {name: [] for name in built}
+    decisions = {}
     for _ in range(repeats):
-        start = time.perf_counter()
-        out = jax.block_until_ready(run(states))
-        times.append(time.perf_counter() - start)
-        decisions = int(out.metrics.decisions.sum() - states.metrics.decisions.sum())
-    return decisions / statistics.median(times), states
+        for name, (run, states) in built.items():
+            start = time.perf_counter()
+            out = jax.block_until_ready(run(states))
+            times[name].append(time.perf_counter() - start)
+            decisions[name] = int(out.metrics.decisions.sum() - states.metrics.decisions.sum())
+    if len(set(decisions.values())) > 1:  # a revision that plays otherwise does other work
+        print(f"  warning: the revisions make different decisions: {decisions}", flush=True)
+    return {name: (decisions[name] / statistics.median(ts), ts, built[name][1]) for name, ts in times.items()}
 
 
 def reference_rate(states, k: int, rounds: int, count: int) -> float:
@@ -74,16 +93,6 @@ def reference_rate(states, k: int, rounds: int, count: int) -> float:
         total_time += time.perf_counter() - start
         total_decisions += sum(ref.metrics["decisions"])
     return total_decisions / total_time
-
-
-def baseline_rates(rev: str, args: argparse.Namespace) -> dict[tuple[int, int, int], float]:
-    """JAX decisions/s of revision ``rev`` of this benchmark (and of the library) on ``args``'s
-    settings, keyed by (size, agents, envs); run in a subprocess from a ``git archive`` export."""
-    argv = ["--sizes", args.sizes, "--num-envs", args.num_envs, "--agents", args.agents]
-    argv += ["--rounds", str(args.rounds), "--repeats", str(args.repeats), "--reference-mazes", "1"]
-    argv += ["--seed", str(args.seed)]
-    rows = run_with_library_of(rev, "benchmarks/env_throughput.py", argv, this_script=False)["rows"]
-    return {(r["size"], r["agents"], r["num_envs"]): r["jax_dps"] for r in rows}
 
 
 def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
@@ -142,7 +151,7 @@ def main(argv=None) -> int:
     parser.add_argument("--profile", action="store_true", help="also time the parts of a round")
     parser.add_argument("--profile-size", type=int, default=100)
     parser.add_argument("--profile-envs", type=int, default=512)
-    parser.add_argument("--baseline", metavar="REV", help="also run git revision REV's JAX side by side")
+    parser.add_argument("--baseline", metavar="REV", help="also time git revision REV's JAX, interleaved")
     args = parser.parse_args(argv)
     try:
         sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
@@ -157,15 +166,17 @@ def main(argv=None) -> int:
         print(f"env_throughput.py: error: --baseline {args.baseline} is not a git revision", file=sys.stderr)
         return 2
     info = machine()
-    base = baseline_rates(args.baseline, args) if args.baseline else {}
+    libs = {"this": load_library(None, MODULES)}
+    if args.baseline:
+        libs[args.baseline] = load_library(args.baseline, MODULES)
     print(f"env throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
     rows = []
     for size in sizes:
         for k in ks:
-            env = SwarmEnv(size=size, num_agents=k)
             ref_rate = None
             for n in nums:
-                rate, states = jax_rate(env, n, args.rounds, args.repeats, args.seed)
+                rates = jax_rates(libs, size, k, n, args.rounds, args.repeats, args.seed)
+                rate, ours, states = rates["this"]
                 if ref_rate is None:
                     count = min(args.reference_mazes, n)
                     ref_rate = reference_rate(states, k, args.rounds, count)
@@ -177,11 +188,13 @@ def main(argv=None) -> int:
                     reference_dps=ref_rate,
                     speedup=rate / ref_rate,
                 )
-                if (size, k, n) in base:
+                if args.baseline:
+                    theirs = rates[args.baseline][1]
                     row.update(
                         baseline=args.baseline,
-                        baseline_dps=base[size, k, n],
-                        vs_baseline=rate / base[size, k, n],
+                        baseline_dps=rates[args.baseline][0],
+                        # this tree's rate over REV's: the median of the per-pair time ratios REV / this
+                        vs_baseline=statistics.median(b / a for a, b in zip(ours, theirs, strict=True)),
                     )
                 rows.append(row)
                 # Written after every row: an interrupted run keeps what it measured.
@@ -202,7 +215,7 @@ def main(argv=None) -> int:
         ("reference_dps", "reference decisions/s"),
         ("speedup", "speed-up"),
     ]
-    if base:
+    if args.baseline:
         cols += [("baseline_dps", f"{args.baseline} decisions/s"), ("vs_baseline", f"vs {args.baseline}")]
     print()
     print(markdown_table(rows, cols))

@@ -169,18 +169,25 @@ def trainer_programs(lib: dict, values: dict, num_envs: int) -> dict:
 
 def time_trainers(libs: dict, values: dict, num_envs: int, repeats: int) -> dict:
     """Median ms of each library's ``collect`` and ``iteration`` (``trainer_programs``), timed
-    call by call in alternation, so that the machine's drift falls on every library alike.
+    call by call in alternation, so that the machine's drift falls on every library alike. In a
+    repeat both programs start from copies of the same state (the env's work varies from step
+    to step: a dead end's global walk, a new maze), so their difference is the gradient steps;
+    between repeats the state moves on by an untimed collect.
     Returns {name: {"collect": [s, ...], "iteration": [s, ...], "config": its DQNConfig}}."""
     import time
 
+    copy = jax.jit(lambda tree: jax.tree_util.tree_map(jnp.copy, tree))
     built = {name: trainer_programs(lib, values[name], num_envs) for name, lib in libs.items()}
     times = {name: {"collect": [], "iteration": []} for name in built}
     for _ in range(repeats):
         for program in ("collect", "iteration"):
             for name, b in built.items():
+                state = jax.block_until_ready(copy(b["state"]))
                 start = time.perf_counter()
-                b["state"] = jax.block_until_ready(b[program](b["state"])[0])
+                jax.block_until_ready(b[program](state)[0])
                 times[name][program].append(time.perf_counter() - start)
+        for b in built.values():
+            b["state"] = b["collect"](b["state"])[0]
     for name, b in built.items():
         times[name]["config"] = b["config"]
     return times

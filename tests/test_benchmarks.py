@@ -32,9 +32,11 @@ def test_env_throughput_benchmark_writes_json(tmp_path):
     out = tmp_path / "env.json"
     argv = ["--sizes", "15", "--num-envs", "2", "--agents", "1", "--rounds", "2", "--repeats", "1"]
     argv += ["--reference-mazes", "1", "--out", str(out)]
-    assert env_throughput.main(argv) == 0
+    # --baseline: another revision's rounds on the same mazes, timed in alternation with this tree's
+    assert env_throughput.main([*argv, "--baseline", "HEAD"]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 1 and rows[0]["jax_dps"] > 0 and rows[0]["reference_dps"] > 0
+    assert rows[0]["baseline"] == "HEAD" and rows[0]["baseline_dps"] > 0 and rows[0]["vs_baseline"] > 0
     assert env_throughput.main(["--sizes", "abc", "--out", str(tmp_path / "x.json")]) == 2
     bad = env_throughput.main(["--baseline", "no-such-revision", "--out", str(tmp_path / "y.json")])
     assert bad == 2 and not (tmp_path / "y.json").exists()
