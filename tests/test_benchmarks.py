@@ -3,8 +3,11 @@
 import json
 
 import numpy as np
+import pytest
 
 from benchmarks import world
+
+pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
 
 
 def test_world_benchmark_writes_json(tmp_path):

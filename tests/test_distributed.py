@@ -224,6 +224,8 @@ for m in pkgutil.iter_modules(mars_jax.__path__):
         importlib.import_module("mars_jax." + m.name)
         assert not xla_bridge.backends_are_initialized(), m.name
 import eval, train
+
+pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
 args = train.build_parser().parse_args(["--size", "15", "--num-envs", "4", "--run-dir", "/nonexistent/x"])
 cfg, run_dir = train.resolve_config(args)
 train.check_run_dir(cfg, run_dir, args)

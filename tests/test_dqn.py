@@ -324,6 +324,7 @@ def test_run_does_not_retrace(tiny_run):
     assert run._cache_size() == 1
 
 
+@pytest.mark.slow
 def test_train_is_pure_and_vmaps_over_seeds():
     cfg = small_config(
         4, 3, buffer_size=16, learning_starts=4, batch_size=4, features=(2, 2), grad_steps_per_iter=1
@@ -341,6 +342,7 @@ def test_train_is_pure_and_vmaps_over_seeds():
     assert not np.allclose(kernels[0], kernels[1])
 
 
+@pytest.mark.slow
 def test_explore_feasible_draws_only_feasible_clusters():
     """With epsilon 1 and explore_feasible 1 every action is feasible."""
     cfg = dqn.DQNConfig(
@@ -354,6 +356,7 @@ def test_explore_feasible_draws_only_feasible_clusters():
     assert float(m0["infeasible"].mean()) > 0.3  # uniform over 25 clusters: mostly infeasible
 
 
+@pytest.mark.slow
 def test_short_run_learns_to_avoid_infeasible_actions():
     """Plain epsilon-greedy on 15x15 mazes: the greedy policy's infeasible-action rate in the
     training MDP falls clearly below the untrained network's."""

@@ -37,6 +37,7 @@ def small_run(tmp_path_factory):
     return rc, out
 
 
+@pytest.mark.slow
 def test_run_writes_results_figures_and_renders(small_run):
     rc, out = small_run
     assert rc == 0
@@ -93,6 +94,7 @@ def test_run_writes_results_figures_and_renders(small_run):
         assert Image.open(out / "render" / f"L15_{name}_0.png").format == "PNG"
 
 
+@pytest.mark.slow
 def test_k1_systems_equal_the_single_agent_ones(small_run):
     _, out = small_run
     systems = json.loads((out / "results.json").read_text())["results"]["15"]
@@ -181,6 +183,7 @@ def test_summary_and_claims_by_hand():
     assert "L=50: more agents, more MARS reward: holds" in table
 
 
+@pytest.mark.slow
 def test_interrupt_keeps_the_finished_systems(tmp_path, monkeypatch, capsys):
     calls = []
 
@@ -276,6 +279,7 @@ def test_bad_input_one_line_exit_2(case, tmp_path, capsys):
     assert sorted(p.name for p in existing.iterdir()) == ["results.json"]
 
 
+@pytest.mark.slow
 def test_bad_input_from_the_shell_has_no_traceback(tmp_path):
     proc = subprocess.run(
         [sys.executable, "eval.py", "--sizes", "3", "--out", str(tmp_path / "o")],

@@ -14,6 +14,7 @@ import ippo  # noqa: E402
 import ppo  # noqa: E402
 
 
+@pytest.mark.slow
 def test_ppo_runs_two_updates_and_writes_its_outputs(tmp_path, capsys):
     pytest.importorskip("gymnax")
     out = tmp_path / "ppo"
@@ -104,6 +105,7 @@ def test_clipped_ppo_loss_by_hand():
     assert float(loss) == pytest.approx(-0.2 + 0.5 * 0.1625 - 0.01 * np.log(2), rel=1e-5)
 
 
+@pytest.mark.slow
 def test_ippo_updates_change_the_shared_policy_with_finite_losses():
     """examples/ippo.py: three IPPO updates at 15x15 (k = 3, 4 envs) through JaxMARLSwarm."""
     pytest.importorskip("jaxmarl")

@@ -91,6 +91,7 @@ def test_params_carry_max_steps_in_episode(small):
     assert int(traced) == 38
 
 
+@pytest.mark.slow
 def test_a_gymnax_only_consumer_runs_a_few_hundred_steps(small):
     """Written against gymnax's interface only, as a third-party library would use it."""
     env, _ = small
@@ -284,6 +285,7 @@ print("six-value step ok")
 """
 
 
+@pytest.mark.slow
 def test_six_value_step_under_a_gymnax_1x_stand_in(tmp_path):
     import os
     import subprocess

@@ -110,6 +110,7 @@ def test_available_actions_are_the_frontier_and_never_empty(env, compiled):
     np.testing.assert_array_equal(mask["agent_0"], plan.frontier[0])
 
 
+@pytest.mark.slow
 def test_jaxmarl_step_auto_resets_at_the_end_of_a_maze():
     """With a coverage of 0.05 the first round explores the maze: JaxMARL's step returns the
     maze its own reset draws from the step key's second half, while step_env keeps the old one."""
@@ -164,6 +165,7 @@ class _Shared(nn.Module):
         return nn.Dense(25)(nn.relu(nn.Dense(32)(x)))
 
 
+@pytest.mark.slow
 def test_a_jaxmarl_consumer_runs_unchanged():
     """Issue 24's bar: the loop of JaxMARL's IPPO baseline (LogWrapper, reset and step vmapped
     over 16 envs, agent-major batchify of observations and available actions, info reshaped to

@@ -22,6 +22,8 @@ from tiny import TINY as TINY_BASE
 import train as train_cli
 from mars_jax import checkpoint, cli
 
+pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
+
 ROOT = Path(__file__).resolve().parent.parent
 
 TINY = {**TINY_BASE, "total_steps": 4 * 30, "eval_every": 0}

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
+
 ROOT = Path(__file__).resolve().parent.parent
 TWO = {
     **os.environ,

@@ -142,6 +142,7 @@ def trained_iterations():
     return cfg, rs, out, stats
 
 
+@pytest.mark.slow
 def test_the_trainer_stores_one_transition_per_agent_and_round(trained_iterations):
     cfg, rs, out, stats = trained_iterations
     assert cfg.num_actors == 6 and cfg.steps_per_iter == 6

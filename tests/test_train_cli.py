@@ -34,6 +34,7 @@ def run_main(*argv) -> int:
     return train_cli.main([str(a) for a in argv])
 
 
+@pytest.mark.slow
 def test_run_writes_everything_and_resume_continues(tiny_config, tmp_path, capsys):
     run_dir = tmp_path / "run"
     assert run_main("--config", tiny_config, "--run-dir", run_dir, "--eval-episodes", 2, "--no-progress") == 0
@@ -182,6 +183,7 @@ def _snapshot(directory: Path) -> dict:
     }
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config, capsys):
     run_dir = tmp_path / "run"
     cfg = yaml.safe_load(tiny_config.read_text())
@@ -221,6 +223,7 @@ def test_ctrl_c_saves_and_resume_finishes(tmp_path, tiny_config, capsys):
     assert checkpoint.manager(run_dir / "checkpoints").latest_step() == saved + 4
 
 
+@pytest.mark.slow
 def test_model_selection_keeps_the_best_validated_parameters(tiny_config, tmp_path):
     run_dir = tmp_path / "run"
     argv = ["--config", tiny_config, "--run-dir", run_dir, "--eval-episodes", 0]
@@ -259,6 +262,7 @@ def test_shipped_configs_and_model_load():
     assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
 
 
+@pytest.mark.slow
 def test_ctrl_c_is_announced_from_its_own_thread():
     """The first SIGINT sets ``requested`` and prints the message from the wakeup-socket thread
     (so it comes while the main thread sits in XLA too); the second raises KeyboardInterrupt;

@@ -212,6 +212,7 @@ def test_dead_ends_truncations_and_new_mazes(collected):
                     assert not np.array_equal(data.next_obs["features"][t, e], nxt[e].astype(np.float16))
 
 
+@pytest.mark.slow
 def test_n_step_slots_are_built_from_the_one_step_ones():
     """With the same seed and no learning the actions are the same, so the 3-step run's slot at
     time t equals n_step_transition of the 1-step run's slots t, t+1, t+2 (ended episodes
@@ -314,6 +315,7 @@ def test_paper_config_keeps_the_papers_problem():
     assert dqn.make_env(cfg).default_params.infeasible_reward == -10.0
 
 
+@pytest.mark.slow
 def test_masked_feature_agent_learns_to_agree_with_greedy():
     """A short masked, feature-observing run on 15x15 mazes: its argmax agrees with the greedy
     planner far more often than the own-cluster base rate (the share of decisions where greedy
