@@ -1,4 +1,4 @@
-"""Is the swarm teacher's choice missing information or examples? (issue 23, a probe)
+"""Is the swarm teacher's choice missing information or examples? (a probe)
 
     python benchmarks/swarm_information_probe.py                    # 48 training mazes at 50x50, k = 5
     python benchmarks/swarm_information_probe.py --mazes 8 --test-mazes 4 --steps 300

@@ -10,7 +10,7 @@ greedy-k (SPEC's maps), coord-greedy-k and every model in the models' sharing op
 share one), MARS-k-alone (the single-agent model, ``--alone``). Per system: total steps,
 makespan, the makespan to 50% and 80% of the FREE cells, overlap and the paper's reward, and
 steps and makespan over greedy-k's. Models named ``<group>-s<seed>`` are grouped: the mean and
-standard deviation over seeds of the ratios, and issue 23's bar (steps and makespan at most
+standard deviation over seeds of the ratios, and the swarm's aim (steps and makespan at most
 0.88 of greedy-k's, neither worse than coord-greedy-k's). JSON to
 ``benchmarks/results/swarm_seeds.json``.
 """
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.common import ROOT, machine, markdown_table, write_json  # noqa: E402
 from benchmarks.coordination import summary  # noqa: E402
 
-BAR = 0.88  # issue 23: MARS-k's steps and makespan at most this fraction of greedy-k's
+BAR = 0.88  # the aim: MARS-k's steps and makespan at most this fraction of greedy-k's
 
 
 def parse_models(text: str) -> dict[str, Path]:

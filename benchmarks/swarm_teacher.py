@@ -1,5 +1,5 @@
 """How much a clairvoyant swarm could gain over greedy-k, beside the trivial swarms and the
-learnt one on the same mazes (issue 23's probe).
+learnt one on the same mazes (the swarm probes' teacher).
 
     python benchmarks/swarm_teacher.py                           # k = 5 at 50x50, 16 mazes
     python benchmarks/swarm_teacher.py --size 100 --mazes 4 --objectives both

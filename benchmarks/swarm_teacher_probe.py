@@ -1,4 +1,4 @@
-"""Can a swarm agent learn the swarm teacher's choice from what it sees? (issue 23, a probe)
+"""Can a swarm agent learn the swarm teacher's choice from what it sees? (a probe)
 
     python benchmarks/swarm_teacher_probe.py                     # k = 5 at 50x50, 12 training mazes
     python benchmarks/swarm_teacher_probe.py --mazes 4 --test-mazes 4 --steps 300

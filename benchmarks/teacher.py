@@ -1,5 +1,5 @@
 """The privileged teacher's reward and cost at several look-aheads, beside greedy-1 and the
-shipped model on the same mazes (issue 29).
+shipped model on the same mazes.
 
     python benchmarks/teacher.py                                  # 50x50, 8 mazes, H = 4, 16, 64, full
     python benchmarks/teacher.py --size 50 --mazes 32 --horizons 16,full

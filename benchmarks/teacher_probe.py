@@ -1,4 +1,4 @@
-"""Can a student learn the privileged teacher's choice from what it sees? (issue 29, a probe)
+"""Can a student learn the privileged teacher's choice from what it sees? (a probe)
 
     python benchmarks/teacher_probe.py                          # 96 training mazes at 50x50
     python benchmarks/teacher_probe.py --mazes 16 --every 12 --states 64 --steps 300

@@ -63,7 +63,7 @@ class DQNConfig:
     demonstrator: ``"greedy"`` (the greedy local planner) or ``"coordinated"`` (coord-greedy-k,
     ``policies.coordinated``, its tuned weight and radius; a swarm only).
 
-    The swarm (issue 23): with ``num_agents`` k >= 2 the planner trains in ``SwarmEnv`` (Algorithm
+    The swarm: with ``num_agents`` k >= 2 the planner trains in ``SwarmEnv`` (Algorithm
     1, k agents per maze, ``sharing`` what teammates tell each other; ``mars_jax.swarm_mdp``):
     ``num_envs`` mazes give ``num_envs * k`` transitions a round, one per agent, all played by the
     one shared network; ``max_rounds`` counts rounds.

@@ -1,4 +1,4 @@
-"""The swarm's exploration metrics the field reports beside the paper's reward (issue 23):
+"""The swarm's exploration metrics the field reports beside the paper's reward:
 how soon the swarm map covers the maze, and how much of what the agents sensed was sensed twice.
 
 - ``LEVELS``: the coverage levels tracked, 5%, 10%, ..., 100% of the maze's FREE cells.

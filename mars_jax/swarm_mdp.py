@@ -1,4 +1,4 @@
-"""The swarm's training MDP (issue 23): k agents in ``SwarmEnv`` (Algorithm 1), and every agent's
+"""The swarm's training MDP: k agents in ``SwarmEnv`` (Algorithm 1), and every agent's
 decision one transition of the shared local planner.
 
 One ``step`` is one round: the k actions are chosen from the observations at the round's start

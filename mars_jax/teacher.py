@@ -1,4 +1,4 @@
-"""The privileged teacher (issue 29): the clairvoyant one-step improvement of greedy-1.
+"""The privileged teacher: the clairvoyant one-step improvement of greedy-1.
 
 At a decision the teacher tries every cluster action of the agent, plays greedy-1 after it on
 the ground truth (the env itself: the maze is known to the simulator, not to the agent) for
@@ -153,7 +153,7 @@ def oracle(env: SwarmEnv, params: EnvParams, horizon: int = FULL):
     return policy
 
 
-# The swarm teacher (issue 23's probe): the clairvoyant one-agent-at-a-time improvement of greedy-k.
+# The swarm teacher (the swarm probes' label): the clairvoyant one-agent-at-a-time improvement of greedy-k.
 
 OBJECTIVES = ("steps", "makespan", "both")
 

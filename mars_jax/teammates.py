@@ -1,4 +1,4 @@
-"""What teammates tell each other (issue 23): each agent's table of where every teammate was last
+"""What teammates tell each other: each agent's table of where every teammate was last
 known to stand, and when, kept under ``EnvConfig.sharing`` (options: ``readings.SHARING``):
 
 - ``"maps"`` (SPEC, the paper's four systems): maps merge at rendez-vous, nothing else is told;

@@ -1,4 +1,4 @@
-"""JaxMARLSwarm under JaxMARL's own machinery, against the SwarmEnv it wraps (issue 24)."""
+"""JaxMARLSwarm under JaxMARL's own machinery, against the SwarmEnv it wraps."""
 
 from __future__ import annotations
 
@@ -167,7 +167,7 @@ class _Shared(nn.Module):
 
 @pytest.mark.slow
 def test_a_jaxmarl_consumer_runs_unchanged():
-    """Issue 24's bar: the loop of JaxMARL's IPPO baseline (LogWrapper, reset and step vmapped
+    """What a JaxMARL user runs: the loop of JaxMARL's IPPO baseline (LogWrapper, reset and step vmapped
     over 16 envs, agent-major batchify of observations and available actions, info reshaped to
     NUM_ACTORS, a shared policy) as a jitted 120-step scan on JaxMARLSwarm(size=15, num_agents=3)."""
     env = LogWrapper(JaxMARLSwarm(size=15, num_agents=3))

@@ -1,4 +1,4 @@
-"""MARS-k trained in the swarm (issue 23): the swarm's training MDP (mars_jax.swarm_mdp), the
+"""MARS-k trained in the swarm: the swarm's training MDP (mars_jax.swarm_mdp), the
 trainer's swarm path (dqn with num_agents >= 2), the "team" observation's teammate numbers by
 hand, and the swarm configs' bad input."""
 
