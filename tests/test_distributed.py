@@ -23,6 +23,8 @@ from tiny import TINY
 from mars_jax import checkpoint, cli, distributed
 from mars_jax.cli import UsageError
 
+pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = {**TINY, "total_steps": 4 * 24, "checkpoint_every": 4, "eval_every": 0}
 VOLATILE = ("wall_s", "env_steps_per_s")
@@ -224,8 +226,6 @@ for m in pkgutil.iter_modules(mars_jax.__path__):
         importlib.import_module("mars_jax." + m.name)
         assert not xla_bridge.backends_are_initialized(), m.name
 import eval, train
-
-pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
 args = train.build_parser().parse_args(["--size", "15", "--num-envs", "4", "--run-dir", "/nonexistent/x"])
 cfg, run_dir = train.resolve_config(args)
 train.check_run_dir(cfg, run_dir, args)
