@@ -63,6 +63,11 @@ def write_json(path: str | Path, payload: dict) -> Path:
     return path
 
 
+def paired_ratio(ours: list[float], theirs: list[float]) -> float:
+    """The median of the per-pair ratios ours / theirs (calls timed one after the other)."""
+    return statistics.median(a / b for a, b in zip(ours, theirs, strict=True))
+
+
 def markdown_table(rows: list[dict], columns: list[tuple[str, str]]) -> str:
     """A Markdown table of ``rows`` with (key, header) columns."""
     head = "| " + " | ".join(h for _, h in columns) + " |"

@@ -34,6 +34,7 @@ from benchmarks.common import (  # noqa: E402
     load_library,
     machine,
     markdown_table,
+    paired_ratio,
     write_json,
 )
 from mars_jax import maze, rollout  # noqa: E402
@@ -194,7 +195,7 @@ def main(argv=None) -> int:
                         baseline=args.baseline,
                         baseline_dps=rates[args.baseline][0],
                         # this tree's rate over REV's: the median of the per-pair time ratios REV / this
-                        vs_baseline=statistics.median(b / a for a, b in zip(ours, theirs, strict=True)),
+                        vs_baseline=paired_ratio(theirs, ours),
                     )
                 rows.append(row)
                 # Written after every row: an interrupted run keeps what it measured.

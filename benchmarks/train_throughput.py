@@ -46,6 +46,7 @@ from benchmarks.common import (  # noqa: E402
     load_library,
     machine,
     markdown_table,
+    paired_ratio,
     time_jax,
     write_json,
 )
@@ -214,13 +215,6 @@ def trainer_row(times: dict) -> dict:
         config_iteration_ms=iteration * 1e3,
         iterations_per_s=1.0 / iteration,
     )
-
-
-def paired_ratio(ours: list[float], theirs: list[float]) -> float:
-    """The median of the per-pair ratios ours / theirs (calls timed one after the other)."""
-    import statistics
-
-    return statistics.median(a / b for a, b in zip(ours, theirs, strict=True))
 
 
 def main(argv=None) -> int:
