@@ -15,7 +15,7 @@ ratios beside the paper's), fig4a_reward.png, fig4b_time.png, fig4c_agents.png a
 ``--render N``, a PNG and a GIF of the first N mazes per system and size. results.json is
 rewritten after every system, so an interrupted run (Ctrl-C) keeps every system that finished.
 ``--new-squares`` / ``--step-cost`` / ``--comm-range`` / ``--stop`` choose other readings of the
-paper's swarm rules (SPEC's are the defaults; claims.md names the run's).
+paper's swarm rules (docs/rules.md has the defaults; claims.md names the run's).
 """
 
 from __future__ import annotations
@@ -31,11 +31,11 @@ import sys
 import time
 from pathlib import Path
 
-from mars_jax import cli, distributed
-from mars_jax.cli import EXIT_INTERRUPTED, Parser, UsageError, fail
-from mars_jax.readings import READING_HELP, READINGS, SHARING, SHARING_HELP, SPEC_READINGS
+from mars_jax.envs.rule_variants import DEFAULT_READINGS, READING_HELP, READINGS, SHARING, SHARING_HELP
+from mars_jax.infra import cli, distributed
+from mars_jax.infra.cli import EXIT_INTERRUPTED, Parser, UsageError, fail
 
-# The paper's claims (SPEC, Evaluation): (label, numerator, denominator, metric, claim).
+# The paper's claims (the paper's evaluation, docs/rules.md): (label, numerator, denominator, metric, claim).
 CLAIMS = [
     ("MARS-k / greedy-1 reward", "MARS-k", "greedy-1", "reward", 1.25),
     ("MARS-k / rl-1 reward", "MARS-k", "rl-1", "reward", 1.45),
@@ -47,6 +47,32 @@ CLAIMS = [
     ("rl-1 / greedy-1 reward", "rl-1", "greedy-1", "reward", 1.25 / 1.45),
 ]
 AGREE = 0.15  # a ratio within 15% of the paper's is reported as agreeing
+
+
+def _add_rule_flags(p: Parser) -> None:
+    """The readings of the swarm rules and the coordinated systems' options."""
+    readings = p.add_argument_group(
+        "readings of the swarm's rules (docs/rules.md has the defaults; docs/evaluation.md, "
+        "'Readings of the swarm figures')"
+    )
+    for name, help_text in READING_HELP.items():  # readings.py: what each reading means
+        kind = {"type": float} if name == "comm_range" else {"choices": READINGS[name]}
+        flag = "--" + name.replace("_", "-")
+        readings.add_argument(flag, default=DEFAULT_READINGS[name], help=help_text, **kind)
+    coord = p.add_argument_group(
+        "MARS-k and coord-greedy-k, the coordinated systems (docs/evaluation.md; the others play "
+        "the default, maps)"
+    )
+    coord.add_argument(
+        "--sharing",
+        default=None,
+        help=f"what teammates tell each other, one of {', '.join(SHARING)}: {SHARING_HELP} "
+        "(default: the swarm model's, which MARS-k must play in)",
+    )
+    coord.add_argument(
+        "--coord-weight", type=float, default=1.0, help="its repulsion's weight (steps per cell)"
+    )
+    coord.add_argument("--coord-radius", type=float, default=10.0, help="its repulsion's radius (cells)")
 
 
 def build_parser() -> Parser:
@@ -62,27 +88,7 @@ def build_parser() -> Parser:
         "--swarm-checkpoint", default="checkpoints/swarm", help="the model trained in the swarm (MARS-k)"
     )
     p.add_argument("--coverage", type=float, default=0.8, help="fraction of FREE cells that ends a maze")
-    readings = p.add_argument_group(
-        "readings of the swarm's rules (SPEC's are the defaults; docs/evaluation.md, 'Readings of the swarm "
-        "figures')"
-    )
-    for name, help_text in READING_HELP.items():  # readings.py: what each reading means
-        kind = {"type": float} if name == "comm_range" else {"choices": READINGS[name]}
-        flag = "--" + name.replace("_", "-")
-        readings.add_argument(flag, default=SPEC_READINGS[name], help=help_text, **kind)
-    coord = p.add_argument_group(
-        "MARS-k and coord-greedy-k, the coordinated systems (docs/evaluation.md; the others play SPEC's maps)"
-    )
-    coord.add_argument(
-        "--sharing",
-        default=None,
-        help=f"what teammates tell each other, one of {', '.join(SHARING)}: {SHARING_HELP} "
-        "(default: the swarm model's, which MARS-k must play in)",
-    )
-    coord.add_argument(
-        "--coord-weight", type=float, default=1.0, help="its repulsion's weight (steps per cell)"
-    )
-    coord.add_argument("--coord-radius", type=float, default=10.0, help="its repulsion's radius (cells)")
+    _add_rule_flags(p)
     p.add_argument("--max-rounds", type=int, default=None, help="round limit per maze (default 40 * size)")
     p.add_argument("--seed", type=int, default=0, help="mazes and starts (per size: fold_in(seed, size))")
     p.add_argument(
@@ -123,7 +129,7 @@ def build_parser() -> Parser:
 
 def check_args(args: argparse.Namespace) -> dict:
     """Validated settings; ``UsageError`` names the first bad one."""
-    from mars_jax import maze
+    from mars_jax.world import maze
 
     sizes = cli.int_list(args.sizes, "--sizes", maze.MIN_SIZE)
     sweep = cli.int_list(args.k_sweep, "--k-sweep", 1) if args.k_sweep.strip() else []
@@ -175,13 +181,13 @@ def check_args(args: argparse.Namespace) -> dict:
 
 
 def oracle_horizon(text: str | None) -> int | None:
-    """``--oracle``'s look-ahead in rounds (``teacher.FULL`` for 'full'), None without the flag."""
+    """``--oracle``'s look-ahead in rounds (``oracle.FULL`` for 'full'), None without the flag."""
     if text is None:
         return None
     if text == "full":
-        from mars_jax import teacher
+        from mars_jax.evaluate import oracle
 
-        return teacher.FULL
+        return oracle.FULL
     try:
         horizon = int(text)
     except ValueError:
@@ -192,7 +198,7 @@ def oracle_horizon(text: str | None) -> int | None:
 
 
 def load_checkpoint(path: str, flag: str = "--checkpoint"):
-    from mars_jax import checkpoint
+    from mars_jax.learn import checkpoint
 
     try:
         return checkpoint.load_model(path)
@@ -203,7 +209,7 @@ def load_checkpoint(path: str, flag: str = "--checkpoint"):
 def load_swarm_checkpoint(args: argparse.Namespace):
     """The swarm model (config, params, meta) of ``--swarm-checkpoint``, checked to be one that
     can play in ``--sharing``; the sharing the coordinated systems play (the model's by default)."""
-    from mars_jax import evaluation
+    from mars_jax.evaluate import evaluation
 
     cfg, params, meta = load_checkpoint(args.swarm_checkpoint, "--swarm-checkpoint")
     try:
@@ -225,7 +231,7 @@ def plan(
     single-agent policy baselines (unless ``baselines`` is False), ``oracle-1`` (with a
     look-ahead of ``oracle`` rounds; not when None), then the extra k of the sweep
     (``evaluation.systems``)."""
-    from mars_jax.evaluation import systems
+    from mars_jax.evaluate.evaluation import systems
 
     return [(size, system) for size in sizes for system in systems(k, baselines, tuple(sweep), oracle, coord)]
 
@@ -253,13 +259,13 @@ def json_number(value):
 
 
 def readings_line(readings: dict) -> str:
-    """One line naming the swarm rules' readings of a run, and whether they are SPEC's."""
-    spec = SPEC_READINGS
+    """One line naming the swarm rules' readings of a run, and whether they are the defaults."""
+    spec = DEFAULT_READINGS
     text = (
         f"new squares: {readings['new_squares']}, steps: {readings['step_cost']}, "
         f"communication range: {readings['comm_range']}, stop: {readings['stop']}"
     )
-    return f"Readings: {text} ({'SPEC' if readings == spec else 'differs from SPEC'})"
+    return f"Readings: {text} ({'the defaults' if readings == spec else 'not the defaults'})"
 
 
 def write_results(out: Path, payload: dict) -> None:
@@ -279,11 +285,11 @@ def write_results(out: Path, payload: dict) -> None:
 
 def claims_table(payload: dict, k: int) -> str:
     """Markdown: our ratios beside the paper's claims, per size, and the two qualitative claims."""
-    from mars_jax.evaluation import ratio
+    from mars_jax.evaluate.evaluation import ratio
 
     sizes = list(payload["results"])
     lines = [
-        readings_line(payload.get("readings", SPEC_READINGS)),
+        readings_line(payload.get("readings", DEFAULT_READINGS)),
         "",
         f"| ratio (k = {k}) | paper | " + " | ".join(f"L={s}" for s in sizes) + " | agrees (within 15%) |",
         "|---|---|" + "---|" * len(sizes) + "---|",
@@ -327,7 +333,8 @@ def render_system(
     import jax
     import numpy as np
 
-    from mars_jax import render, rollout
+    from mars_jax.envs import rollout
+    from mars_jax.evaluate import render
 
     n = args.render
     states = jax.tree_util.tree_map(lambda x: x[:n], rollout.new_mazes(env, key, args.episodes, params))
@@ -388,10 +395,10 @@ def evaluate(
     args.sharing = args.sharing or (swarm[0].sharing if swarm[0].swarm else "intents")
     run = EvalRun(args, out, cfg, net_params, run_header(args, meta, swarm[2]), swarm=swarm[:2])
     if checked["devices"] > 1:
-        from mars_jax import sharding
+        from mars_jax.infra import sharding
 
         run.mesh = sharding.make_mesh(checked["devices"], local=True)
-    from mars_jax.evaluation import Coordination
+    from mars_jax.evaluate.evaluation import Coordination
 
     coord = Coordination(args.sharing, args.coord_weight, args.coord_radius)
     tasks = plan(
@@ -423,7 +430,7 @@ def run_header(args: argparse.Namespace, meta: dict, swarm_meta: dict | None = N
     """The results payload before any system ran: the run's arguments, models, machine, readings."""
     import jax
 
-    from mars_jax import host
+    from mars_jax.infra import machine
 
     dev = jax.devices()[0]
     return {
@@ -432,7 +439,7 @@ def run_header(args: argparse.Namespace, meta: dict, swarm_meta: dict | None = N
         "swarm_model": {"path": getattr(args, "swarm_checkpoint", None), "trained": swarm_meta},
         "device": f"{dev.platform} ({dev.device_kind}), {len(jax.devices())} device(s)"
         + (f" in {jax.process_count()} processes" if jax.process_count() > 1 else ""),
-        "machine": f"{host.cpu_name()}, {os.cpu_count()} cores",
+        "machine": f"{machine.cpu_name()}, {os.cpu_count()} cores",
         "jax": jax.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M %Z"),
         "readings": {**readings_of(args), "comm_range": json_number(args.comm_range)},
@@ -453,7 +460,7 @@ def run_system(run: EvalRun, size: int, system) -> None:
     import jax
     import numpy as np
 
-    from mars_jax import evaluation
+    from mars_jax.evaluate import evaluation
 
     args = run.args
     params = evaluation.eval_params(
@@ -512,7 +519,7 @@ def report_system(
 
 def finish(payload: dict, out: Path, k: int) -> None:
     """The complete results, claims.md, the figures and the terminal summary."""
-    from mars_jax import plots
+    from mars_jax.evaluate import plots
 
     payload["complete"] = True
     write_results(out, payload)

@@ -20,8 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from mars_jax import distributed
-from mars_jax.cli import EXIT_DIVERGED, EXIT_INTERRUPTED, Parser, UsageError, fail
+from mars_jax.infra import distributed
+from mars_jax.infra.cli import EXIT_DIVERGED, EXIT_INTERRUPTED, Parser, UsageError, fail
 
 
 def build_parser() -> Parser:
@@ -44,7 +44,7 @@ def build_parser() -> Parser:
 
 def resolve_config(args):
     """(DQNConfig, run_dir): the YAML file, then flags, then key=value overrides."""
-    from mars_jax import config as config_lib
+    from mars_jax.learn import config as config_lib
 
     values = config_lib.load_yaml(args.config)
     flags = {"num_envs": args.num_envs, "size": args.size, "total_steps": args.total_steps, "seed": args.seed}
@@ -57,7 +57,7 @@ def resolve_config(args):
 
 def check_run_dir(cfg, run_dir: Path, args):
     """Decide whether to start, resume or refuse; returns the config the run will use."""
-    from mars_jax import config as config_lib
+    from mars_jax.learn import config as config_lib
 
     saved = run_dir / "config.yaml"
     if args.resume:
@@ -183,54 +183,34 @@ def check_finite(metrics: dict, first_iteration: int) -> None:
             raise FloatingPointError(f"{name} became NaN or infinite at iteration {it}; training stopped")
 
 
+# The learning curve's panels: (key of metrics.jsonl, title[, a key drawn dotted beside it]).
+CURVE_PANELS = [
+    ("maze_return", "return per maze (Eq. 1, with global moves)"),
+    ("infeasible", "infeasible (solid) and idle (dotted) action rate", "idle"),
+    ("agree", "argmax agrees with the greedy planner"),
+    ("val_ratio", "validation: rl-1 / greedy-1 reward (a swarm: vs greedy-k)"),
+    ("loss", "loss (solid), margin loss (dotted)", "demo_loss"),
+    ("maze_coverage", "coverage when a maze ends"),
+    ("q", "mean Q of the taken actions (scaled)"),
+    ("epsilon", "epsilon"),
+]
+
+
 def plot_learning_curve(run_dir: Path) -> Path | None:
     """learning_curve.png from metrics.jsonl: return, masks, agreement with greedy, validation, loss, Q."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    from mars_jax.evaluate import plots
 
     rows = [json.loads(ln) for ln in (run_dir / "metrics.jsonl").read_text().splitlines() if ln.strip()]
-    if not rows:
-        return None
-    x = np.array([r["env_steps"] for r in rows]) / 1e6
-    get = lambda k: np.array([np.nan if r.get(k) is None else r[k] for r in rows], float)
-    fig, axes = plt.subplots(2, 4, figsize=(18, 6.5), sharex=True)
-    panels = [
-        ("maze_return", "return per maze (Eq. 1, with global moves)"),
-        ("infeasible", "infeasible (solid) and idle (dotted) action rate"),
-        ("agree", "argmax agrees with the greedy planner"),
-        ("val_ratio", "validation: rl-1 / greedy-1 reward (a swarm: vs greedy-k)"),
-        ("loss", "loss (solid), margin loss (dotted)"),
-        ("maze_coverage", "coverage when a maze ends"),
-        ("q", "mean Q of the taken actions (scaled)"),
-        ("epsilon", "epsilon"),
-    ]
-    for ax, (key, title) in zip(axes.flat, panels, strict=True):
-        y = get(key)
-        keep = ~np.isnan(y)
-        ax.plot(x[keep], y[keep], "o-" if key == "val_ratio" else "-", lw=1.2, ms=3)
-        if key in ("infeasible", "loss"):
-            other = get("idle" if key == "infeasible" else "demo_loss")
-            ax.plot(x[~np.isnan(other)], other[~np.isnan(other)], color="tab:blue", lw=1.0, ls=":")
-        ax.set_title(title, fontsize=10)
-        ax.grid(alpha=0.3)
-    for ax in axes[1]:
-        ax.set_xlabel("env steps (millions)")
-    fig.suptitle(f"mars_jax Double DQN: {run_dir.name}", fontsize=11)
-    fig.tight_layout()
+    title = f"mars_jax Double DQN: {run_dir.name}"
     out = run_dir / "learning_curve.png"
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return plots.learning_curve(rows, CURVE_PANELS, out, title, ncols=4, markers=("val_ratio",))
 
 
 def devices_mesh(cfg, args):
     """The device mesh the envs are spread over, or None for one device (the plain program)."""
     import jax
 
-    from mars_jax import sharding
+    from mars_jax.infra import sharding
 
     if args.distributed and args.devices not in (None, jax.device_count()):
         raise UsageError(
@@ -251,7 +231,7 @@ def restore_or_start(cfg, run_dir: Path, args, mesh):
     was. ``resume_from`` is the iteration resumed from (None for a new run)."""
     import jax
 
-    from mars_jax import checkpoint, dqn
+    from mars_jax.learn import checkpoint, dqn
 
     if args.overwrite and run_dir.exists() and not args.resume and distributed.is_primary():
         import shutil
@@ -277,12 +257,12 @@ def run_meta(state, wall: float) -> dict:
     """What made a model: the command, machine, versions and the run's progress."""
     import jax
 
-    from mars_jax import host
+    from mars_jax.infra import machine
 
     return {
         "command": "python train.py " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
         "wall_s": round(wall, 1),
-        "machine": f"{host.cpu_name()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
+        "machine": f"{machine.cpu_name()}, {os.cpu_count()} cores, {jax.devices()[0].platform}",
         "jax": jax.__version__,
         "date": time.strftime("%Y-%m-%d"),
         "env_steps": int(state.env_steps),
@@ -300,7 +280,7 @@ class ModelSelector:
     def __init__(self, cfg, run_dir: Path, resume: bool):
         import jax
 
-        from mars_jax import evaluation
+        from mars_jax.evaluate import evaluation
 
         self.cfg, self.run_dir = cfg, run_dir
         self.best_file = run_dir / "best.json"
@@ -323,7 +303,7 @@ class ModelSelector:
         In a multi-process run every process validates the same mazes on its own devices (the
         parameters fetched to the host: the same numbers everywhere, no communication) and
         takes part in the export; only process 0 writes the files."""
-        from mars_jax import checkpoint
+        from mars_jax.learn import checkpoint
 
         v = self.validate(distributed.local_copy(state.params))
         row.update(val_ratio=v["val_ratio"], val_infeasible=v["val_infeasible"])
@@ -337,7 +317,7 @@ class ModelSelector:
 
     def ship(self, state, wall: float):
         """Write model/ for the end of the run; returns the shipped parameters."""
-        from mars_jax import checkpoint
+        from mars_jax.learn import checkpoint
 
         model = self.run_dir / "model"
         if self.validate is None:
@@ -424,7 +404,7 @@ def run_loop(cfg, state, mesh, run_dir: Path, log, selector: ModelSelector, args
     import jax
     from tqdm import tqdm
 
-    from mars_jax import checkpoint, dqn
+    from mars_jax.learn import checkpoint, dqn
 
     total = cfg.num_iterations
     mngr = checkpoint.manager(run_dir / "checkpoints")
@@ -491,7 +471,7 @@ def final_report(cfg, params, run_dir: Path | None, episodes: int) -> None:
     process other than 0 of a multi-process run)."""
     import jax
 
-    from mars_jax import evaluation
+    from mars_jax.evaluate import evaluation
 
     if cfg.swarm:
         report = evaluation.swarm_report(cfg, params, cfg.size, jax.random.key(cfg.seed + 10_000), episodes)
@@ -521,7 +501,7 @@ def final_report(cfg, params, run_dir: Path | None, episodes: int) -> None:
 
 
 def train(args, cluster=None) -> int:
-    """One run; ``cluster`` (``mars_jax.distributed``) when this is one process of several, with
+    """One run; ``cluster`` (``mars_jax.infra.distributed``) when this is one process of several, with
     ``jax.distributed`` initialised: every process steps its share of the envs, process 0
     writes the logs, the model and the report, and all of them write their shards of each
     checkpoint (orbax)."""
@@ -532,7 +512,7 @@ def train(args, cluster=None) -> int:
     if args.distributed and cluster is None:
         raise UsageError("--distributed: call train.main, which joins the cluster first")
 
-    from mars_jax import config as config_lib
+    from mars_jax.learn import config as config_lib
 
     mesh = devices_mesh(cfg, args)
     state, resume_from, wall_before = restore_or_start(cfg, run_dir, args, mesh)

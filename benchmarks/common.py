@@ -14,7 +14,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mars_jax import host
+from mars_jax.infra.machine import cpu_name
 
 
 def time_jax(fn: Callable, *args, repeats: int = 5) -> float:
@@ -43,7 +43,7 @@ def machine() -> dict:
     """What ran the benchmark."""
     return {
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "cpu": host.cpu_name(),
+        "cpu": cpu_name(),
         "cores": os.cpu_count(),
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
@@ -99,11 +99,43 @@ def check_revision(rev: str) -> bool:
     return subprocess.run(probe, capture_output=True).returncode == 0
 
 
-def load_library(rev: str | None, modules: tuple[str, ...]) -> dict:
-    """This tree's ``mars_jax`` modules named in ``modules`` (``rev`` None), or git revision
-    ``rev``'s (exported by ``git archive``), imported under their own names and then taken out of
-    ``sys.modules``, so that both libraries live in one process and can be timed call by call
-    in alternation. The export stays on disk until the process ends."""
+# Where the modules the ``--baseline`` benchmarks borrow lived before the package had subpackages
+# (revisions up to f47a558), so that a revision of either layout can be timed beside this tree.
+FLAT_LAYOUT = {
+    "envs.base": "env",
+    "envs.swarm": "env",
+    "envs.exploration": "env",
+    "envs.rollout": "rollout",
+    "envs.policies": "policies",
+    "learn.config": "config",
+    "learn.dqn": "dqn",
+    "learn.checkpoint": "checkpoint",
+    "evaluate.evaluation": "evaluation",
+    "learn.networks": "networks",
+}
+
+
+def network_of(lib: dict, config):
+    """The Q-network of ``config`` in ``lib`` (``load_library``): built by ``networks.from_config``,
+    or by the config itself in revisions before it moved there."""
+    build = getattr(lib["networks"], "from_config", None)
+    return build(config) if build else config.network()
+
+
+def trained_policy_of(lib: dict, config, params, env):
+    """The trained policy of ``config`` in ``lib``: ``networks.trained_policy``, or
+    ``policies.trained`` in revisions before it moved there."""
+    build = getattr(lib["networks"], "trained_policy", None)
+    return build(config, params, env) if build else lib["policies"].trained(config, params, env)
+
+
+def load_library(rev: str | None, modules: dict[str, str]) -> dict:
+    """This tree's ``mars_jax`` modules (``rev`` None), or git revision ``rev``'s (exported by
+    ``git archive``), as {role: module} for ``modules`` {role: dotted path below ``mars_jax``
+    in this layout}. A revision's modules are imported under their own names and then taken
+    out of ``sys.modules``, so that both libraries live in one process and can be timed call by
+    call in alternation; a revision of the flat layout lends the module that held the same code
+    (``FLAT_LAYOUT``). The export stays on disk until the process ends."""
     import atexit
     import importlib
     import shutil
@@ -111,8 +143,19 @@ def load_library(rev: str | None, modules: tuple[str, ...]) -> dict:
     import sys
     import tempfile
 
+    def load() -> dict:
+        lib = {}
+        for role, path in modules.items():
+            try:
+                lib[role] = importlib.import_module(f"mars_jax.{path}")
+            except ModuleNotFoundError:
+                if rev is None or path not in FLAT_LAYOUT:
+                    raise
+                lib[role] = importlib.import_module(f"mars_jax.{FLAT_LAYOUT[path]}")
+        return lib
+
     if rev is None:
-        return {name: importlib.import_module(f"mars_jax.{name}") for name in modules}
+        return load()
     tmp = tempfile.mkdtemp(prefix="mars_jax_")
     atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # the modules stay loaded till then
     export = ["git", "-C", str(ROOT), "archive", rev, "mars_jax"]
@@ -121,7 +164,7 @@ def load_library(rev: str | None, modules: tuple[str, ...]) -> dict:
     ours = {k: sys.modules.pop(k) for k in list(sys.modules) if k == "mars_jax" or k.startswith("mars_jax.")}
     sys.path.insert(0, tmp)
     try:
-        lib = {name: importlib.import_module(f"mars_jax.{name}") for name in modules}
+        lib = load()
     finally:
         sys.path.remove(tmp)
         for k in [k for k in sys.modules if k == "mars_jax" or k.startswith("mars_jax.")]:
@@ -142,7 +185,8 @@ def file_at(rev: str, path: str) -> str | None:
 def load_swarm_model(path: str | Path, prog: str):
     """(config, params) of the swarm model in ``path``, checked to be one; a one-line
     ``SystemExit`` naming ``prog`` otherwise (a missing or damaged directory, a single-agent model)."""
-    from mars_jax import checkpoint, evaluation
+    from mars_jax.evaluate import evaluation
+    from mars_jax.learn import checkpoint
 
     try:
         config, params, _ = checkpoint.load_model(path)

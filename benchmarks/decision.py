@@ -39,7 +39,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks import common  # noqa: E402
 from benchmarks.common import ROOT, check_revision, machine, markdown_table, write_json  # noqa: E402
 
-MODULES = ("checkpoint", "env", "evaluation", "policies", "rollout")
+MODULES = {
+    "checkpoint": "learn.checkpoint",
+    "evaluation": "evaluate.evaluation",
+    "networks": "learn.networks",
+    "policies": "envs.policies",
+    "rollout": "envs.rollout",
+    "swarm": "envs.swarm",
+}
 PARTS = ("plans", "+observe", "+network", "rl", "greedy", "forward")
 
 
@@ -56,8 +63,8 @@ def round_functions(lib: dict, model: str, size: int, k: int, num_envs: int, war
     ev = lib["evaluation"]
     env = ev.swarm_env(config, size, k)
     params = ev.eval_params(config)
-    policy = lib["policies"].trained(config, net_params, env)
-    network = config.network()
+    policy = common.trained_policy_of(lib, config, net_params, env)
+    network = common.network_of(lib, config)
     greedy = lib["policies"].greedy_policy
     with_plans = getattr(env, "with_plans", lambda s: s)
 

@@ -37,11 +37,17 @@ from benchmarks.common import (  # noqa: E402
     paired_ratio,
     write_json,
 )
-from mars_jax import maze, rollout  # noqa: E402
-from mars_jax.cli import int_list  # noqa: E402
-from mars_jax.env import GREEDY, SwarmEnv  # noqa: E402
+from mars_jax.envs import rollout  # noqa: E402
+from mars_jax.envs.base import GREEDY  # noqa: E402
+from mars_jax.envs.swarm import SwarmEnv  # noqa: E402
+from mars_jax.infra.cli import int_list  # noqa: E402
+from mars_jax.world import maze
 
-MODULES = ("env", "rollout")  # what a revision's library lends the timing (``load_library``)
+MODULES = {
+    "base": "envs.base",
+    "rollout": "envs.rollout",
+    "swarm": "envs.swarm",
+}  # what a revision's library lends the timing (``load_library``)
 from mars_jax.testing import reference  # noqa: E402
 
 
@@ -49,9 +55,9 @@ def round_runner(lib: dict, size: int, k: int, num_envs: int, rounds: int, seed:
     """(run, states) of one library (``lib``: its ``env`` and ``rollout`` modules): ``run`` plays
     ``rounds`` greedy rounds of ``jit(vmap(SwarmEnv.play_round))`` from the fresh mazes ``states``
     (compiled and warmed up here)."""
-    env = lib["env"].SwarmEnv(size=size, num_agents=k)
+    env = lib["swarm"].SwarmEnv(size=size, num_agents=k)
     params = env.default_params
-    actions = jnp.full((num_envs, k), lib["env"].GREEDY, jnp.int32)
+    actions = jnp.full((num_envs, k), lib["base"].GREEDY, jnp.int32)
     play = jax.vmap(env.play_round, in_axes=(0, 0, None))
 
     @jax.jit
@@ -99,7 +105,7 @@ def reference_rate(states, k: int, rounds: int, count: int) -> float:
 def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
     """Where a greedy-1 round's time goes: each part of a decision timed alone, batched."""
     from benchmarks.common import time_jax
-    from mars_jax import moves, planners
+    from mars_jax.envs import planners, walking
 
     env = SwarmEnv(size=size, num_agents=1)
     cfg, params = env.cfg, env.default_params
@@ -114,7 +120,7 @@ def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
     path_fn = jax.jit(jax.vmap(lambda pl, goal: planners.local_path(pl, goal, cfg)))
     path, steps = path_fn(plan, plan.greedy_goal)
     global_fn = jax.jit(jax.vmap(lambda g, p: planners.greedy_global(g, p, cfg)))
-    walk_fn = jax.jit(jax.vmap(lambda t, g, s, u, pa, st: moves.walk(t, g, s, u, pa, st, cfg)))
+    walk_fn = jax.jit(jax.vmap(lambda t, g, s, u, pa, st: walking.walk(t, g, s, u, pa, st, cfg)))
     parts = [
         ("whole round (greedy-1)", lambda: play(states, greedy, params)),
         ("local plan (box BFS, clusters)", lambda: plan_fn(grid, pos)),
@@ -139,7 +145,8 @@ def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
     return rows
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``main``."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", default="50,100,200")
     parser.add_argument("--num-envs", default="1,64,512,4096")
@@ -153,7 +160,12 @@ def main(argv=None) -> int:
     parser.add_argument("--profile-size", type=int, default=100)
     parser.add_argument("--profile-envs", type=int, default=512)
     parser.add_argument("--baseline", metavar="REV", help="also time git revision REV's JAX, interleaved")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def check_args(args: argparse.Namespace) -> tuple[list[int], list[int], list[int]] | None:
+    """(sizes, num_envs, agents) of ``args``; None once the first problem is printed as a usage
+    error."""
     try:
         sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
         nums = int_list(args.num_envs, "--num-envs")
@@ -162,52 +174,71 @@ def main(argv=None) -> int:
             raise ValueError("--rounds, --repeats and --reference-mazes must be at least 1")
     except ValueError as err:
         print(f"env_throughput.py: error: {err}", file=sys.stderr)
-        return 2
+        return None
     if args.baseline and not check_revision(args.baseline):
         print(f"env_throughput.py: error: --baseline {args.baseline} is not a git revision", file=sys.stderr)
-        return 2
-    info = machine()
-    libs = {"this": load_library(None, MODULES)}
-    if args.baseline:
-        libs[args.baseline] = load_library(args.baseline, MODULES)
-    print(f"env throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
+        return None
+    return sizes, nums, ks
+
+
+def grid_row(size: int, k: int, n: int, rates: dict, ref_rate: float, baseline: str | None) -> dict:
+    """One row of the grid from ``jax_rates``'s ``rates`` and the reference's rate."""
+    rate, ours, _ = rates["this"]
+    row = dict(
+        size=size,
+        agents=k,
+        num_envs=n,
+        jax_dps=rate,
+        reference_dps=ref_rate,
+        speedup=rate / ref_rate,
+    )
+    if baseline:
+        theirs = rates[baseline][1]
+        row.update(
+            baseline=baseline,
+            baseline_dps=rates[baseline][0],
+            # this tree's rate over REV's: the median of the per-pair time ratios REV / this
+            vs_baseline=paired_ratio(theirs, ours),
+        )
+    return row
+
+
+def print_row(row: dict, baseline: str | None) -> None:
+    """The progress line of one grid row."""
+    size, k, n, rate, ref_rate = (row[c] for c in ("size", "agents", "num_envs", "jax_dps", "reference_dps"))
+    msg = f"  L={size:<4} k={k} envs={n:<5} jax {rate:10.0f} dec/s  reference {ref_rate:8.0f} dec/s"
+    extra = f"  ({row['vs_baseline']:.2f}x {baseline})" if "vs_baseline" in row else ""
+    print(f"{msg}  x{rate / ref_rate:6.1f}{extra}", flush=True)
+
+
+def measure_grid(
+    args: argparse.Namespace, libs: dict, info: dict, sizes: list[int], nums: list[int], ks: list[int]
+) -> list[dict]:
+    """Every (size, agents, num_envs) row, the JSON written after each (an interrupted run keeps
+    what it measured); the reference is timed once per (size, agents), on the first batch."""
     rows = []
     for size in sizes:
         for k in ks:
             ref_rate = None
             for n in nums:
                 rates = jax_rates(libs, size, k, n, args.rounds, args.repeats, args.seed)
-                rate, ours, states = rates["this"]
+                states = rates["this"][2]
                 if ref_rate is None:
                     count = min(args.reference_mazes, n)
                     ref_rate = reference_rate(states, k, args.rounds, count)
-                row = dict(
-                    size=size,
-                    agents=k,
-                    num_envs=n,
-                    jax_dps=rate,
-                    reference_dps=ref_rate,
-                    speedup=rate / ref_rate,
-                )
-                if args.baseline:
-                    theirs = rates[args.baseline][1]
-                    row.update(
-                        baseline=args.baseline,
-                        baseline_dps=rates[args.baseline][0],
-                        # this tree's rate over REV's: the median of the per-pair time ratios REV / this
-                        vs_baseline=paired_ratio(theirs, ours),
-                    )
+                row = grid_row(size, k, n, rates, ref_rate, args.baseline)
                 rows.append(row)
                 # Written after every row: an interrupted run keeps what it measured.
                 write_json(
                     args.out,
                     {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows},
                 )
-                msg = (
-                    f"  L={size:<4} k={k} envs={n:<5} jax {rate:10.0f} dec/s  reference {ref_rate:8.0f} dec/s"
-                )
-                extra = f"  ({row['vs_baseline']:.2f}x {args.baseline})" if "vs_baseline" in row else ""
-                print(f"{msg}  x{rate / ref_rate:6.1f}{extra}", flush=True)
+                print_row(row, args.baseline)
+    return rows
+
+
+def print_grid(rows: list[dict], baseline: str | None) -> None:
+    """The grid as a Markdown table, after a blank line."""
     cols = [
         ("size", "L"),
         ("agents", "k"),
@@ -216,10 +247,25 @@ def main(argv=None) -> int:
         ("reference_dps", "reference decisions/s"),
         ("speedup", "speed-up"),
     ]
-    if args.baseline:
-        cols += [("baseline_dps", f"{args.baseline} decisions/s"), ("vs_baseline", f"vs {args.baseline}")]
+    if baseline:
+        cols += [("baseline_dps", f"{baseline} decisions/s"), ("vs_baseline", f"vs {baseline}")]
     print()
     print(markdown_table(rows, cols))
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    lists = check_args(args)
+    if lists is None:
+        return 2
+    sizes, nums, ks = lists
+    info = machine()
+    libs = {"this": load_library(None, MODULES)}
+    if args.baseline:
+        libs[args.baseline] = load_library(args.baseline, MODULES)
+    print(f"env throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
+    rows = measure_grid(args, libs, info, sizes, nums, ks)
+    print_grid(rows, args.baseline)
     payload = {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
     if args.profile:
         payload["profile"] = profile_step(args.profile_size, args.profile_envs)

@@ -25,8 +25,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
-from mars_jax import config as config_lib  # noqa: E402
-from mars_jax import dqn, evaluation, policies, rollout  # noqa: E402
+from mars_jax.envs import policies, rollout  # noqa: E402
+from mars_jax.evaluate import evaluation
+from mars_jax.learn import config as config_lib  # noqa: E402
+from mars_jax.learn import dqn, networks
 
 MB = 2**20
 
@@ -71,8 +73,8 @@ def train_case(num_envs: int, size: int) -> dict:
 
 def eval_case(num_envs: int, size: int) -> dict:
     cfg = config_lib.build(config_lib.load_yaml("configs/default.yaml"))
-    net = cfg.network()
-    params = jax.eval_shape(lambda: cfg.init_params(jax.random.key(0)))
+    net = networks.from_config(cfg)
+    params = jax.eval_shape(lambda: networks.init_params(cfg, jax.random.key(0)))
     env = evaluation.swarm_env(cfg, size, 5)  # observing what the model reads
     ep = env.default_params
     states = jax.eval_shape(lambda k: rollout.new_mazes(env, k, num_envs, ep), jax.random.key(0))

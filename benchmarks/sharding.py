@@ -7,7 +7,7 @@ On a CPU, ``--xla_force_host_platform_device_count`` splits the host into N XLA 
 before JAX starts, unless ``XLA_FLAGS`` already names a count); on GPUs the devices are real.
 Timed (median over repeats after a warm-up, compilation excluded): ``steps`` batched steps of the
 training MDP (``ExplorationEnv``, greedy-cluster actions) and one greedy-5 round of
-``SwarmEnv``, the env batch split over the first N devices (``mars_jax.sharding``).
+``SwarmEnv``, the env batch split over the first N devices (``mars_jax.infra.sharding``).
 JSON to benchmarks/results/sharding.json.
 """
 
@@ -27,9 +27,12 @@ import jax.numpy as jnp  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import machine, markdown_table, time_jax, write_json  # noqa: E402
-from mars_jax import rollout, sharding  # noqa: E402
-from mars_jax.cli import int_list  # noqa: E402
-from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv  # noqa: E402
+from mars_jax.envs import rollout
+from mars_jax.envs.base import GREEDY  # noqa: E402
+from mars_jax.envs.exploration import ExplorationEnv  # noqa: E402
+from mars_jax.envs.swarm import SwarmEnv  # noqa: E402
+from mars_jax.infra import sharding  # noqa: E402
+from mars_jax.infra.cli import int_list  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -50,9 +50,9 @@ from benchmarks.common import (  # noqa: E402
     time_jax,
     write_json,
 )
-from mars_jax import config as config_lib  # noqa: E402
-from mars_jax import dqn, networks  # noqa: E402
-from mars_jax.cli import int_list  # noqa: E402
+from mars_jax.infra.cli import int_list  # noqa: E402
+from mars_jax.learn import config as config_lib  # noqa: E402
+from mars_jax.learn import dqn, networks  # noqa: E402
 
 
 def flops_of(fn, *args) -> float:
@@ -79,7 +79,7 @@ def network_rows(cfg: dqn.DQNConfig, num_envs: int, peak: float, repeats: int) -
     codes = codes.astype(jnp.int8)  # the "map" observation
     for impl in networks.IMPLEMENTATIONS:
         for dtype in (jnp.float32, jnp.bfloat16):
-            net = dataclasses.replace(dataclasses.replace(cfg, conv=impl).network(), dtype=dtype)
+            net = dataclasses.replace(networks.from_config(dataclasses.replace(cfg, conv=impl)), dtype=dtype)
             params = net.init(jax.random.key(0), codes[:1])
             obs = codes[:num_envs]
             fwd = lambda p, o, net=net: net.apply(p, o)
@@ -125,7 +125,7 @@ def network_comparison(cfg: dqn.DQNConfig, num_envs: int, repeats: int) -> list[
     rows = []
     for label, overrides in NETWORKS:
         c = dataclasses.replace(cfg, **overrides)
-        net = c.network()
+        net = networks.from_config(c)
         space = dqn.make_env(c).observation_space()
         obs = jax.vmap(space.sample)(jax.random.split(jax.random.key(1), max(num_envs, c.batch_size)))
         params = net.init(jax.random.key(0), obs[:1])
@@ -145,7 +145,7 @@ def network_comparison(cfg: dqn.DQNConfig, num_envs: int, repeats: int) -> list[
     return rows
 
 
-TRAINER_MODULES = ("config", "dqn")
+TRAINER_MODULES = {"config": "learn.config", "dqn": "learn.dqn"}
 
 
 def trainer_programs(lib: dict, values: dict, num_envs: int) -> dict:
@@ -217,7 +217,8 @@ def trainer_row(times: dict) -> dict:
     )
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``main``."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", default="configs/default.yaml")
     parser.add_argument("--num-envs", default="64,512,2048")
@@ -228,7 +229,12 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--baseline", metavar="REV", help="also time git revision REV's trainer, interleaved with this tree's"
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def check_args(args: argparse.Namespace) -> tuple[list[int], dict, dqn.DQNConfig] | None:
+    """(num_envs, the config's values with ``--size``, its DQNConfig); None once the first problem
+    is printed as a usage error."""
     try:
         nums = int_list(args.num_envs, "--num-envs")
         if args.repeats < 1:
@@ -241,13 +247,13 @@ def main(argv=None) -> int:
             raise ValueError(f"--baseline {args.baseline} is not a git revision")
     except ValueError as err:
         print(f"train_throughput.py: error: {err}", file=sys.stderr)
-        return 2
-    info = machine()
-    print(f"train throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
-    peak = matmul_peak()
-    print(f"  matmul peak (2048^2 float32): {peak / 1e9:.0f} GFLOP/s", flush=True)
-    payload = {"benchmark": "train_throughput", "machine": info, "args": vars(args)}
-    payload["matmul_gflops"] = peak / 1e9
+        return None
+    return nums, base_values, base
+
+
+def trainer_libraries(args: argparse.Namespace, base_values: dict) -> tuple[dict, dict]:
+    """({name: library}, {name: config values}) of this tree and, with ``--baseline``, of REV
+    (with REV's version of the config file where it has one)."""
     libs = {"this": load_library(None, TRAINER_MODULES)}
     values = {"this": base_values}
     if args.baseline:
@@ -259,6 +265,31 @@ def main(argv=None) -> int:
         values[args.baseline] = dict(base_values) if theirs is None else yaml.safe_load(theirs)
         if args.size is not None:
             values[args.baseline]["size"] = args.size
+    return libs, values
+
+
+def trainer_line(n: int, row: dict, baseline: str | None) -> str:
+    """The progress line(s) of the trainer row at ``n`` envs."""
+    line = (
+        f"  envs={n:<5} collect {row['collect_ms']:7.1f} ms ({row['env_steps_per_s']:8.0f} env steps/s)  "
+        f"learn {row['learn_ms']:7.1f} ms ({row['grad_steps_per_s']:5.1f} grad steps/s)  "
+        f"iteration {row['config_iteration_ms']:7.1f} ms"
+    )
+    if baseline:
+        line += (
+            f"\n  {baseline:>10s}: collect {row['baseline_collect_ms']:7.1f} ms, learn "
+            f"{row['baseline_learn_ms']:7.1f} ms, "
+            f"iteration {row['baseline_config_iteration_ms']:7.1f} ms; "
+            f"this / {baseline}: iteration {row['iteration_vs_baseline']:.3f}, "
+            f"collect {row['collect_vs_baseline']:.3f}"
+        )
+    return line
+
+
+def trainer_rows(
+    args: argparse.Namespace, libs: dict, values: dict, nums: list[int], payload: dict
+) -> list[dict]:
+    """The trainer row at each of ``nums`` envs, ``payload`` written after each."""
     rows = []
     for n in nums:
         times = time_trainers(libs, values, n, args.repeats)
@@ -272,28 +303,25 @@ def main(argv=None) -> int:
         rows.append(row)
         payload["trainer"] = rows
         write_json(args.out, payload)
-        line = (
-            f"  envs={n:<5} collect {row['collect_ms']:7.1f} ms ({row['env_steps_per_s']:8.0f} env steps/s)  "
-            f"learn {row['learn_ms']:7.1f} ms ({row['grad_steps_per_s']:5.1f} grad steps/s)  "
-            f"iteration {row['config_iteration_ms']:7.1f} ms"
-        )
-        if args.baseline:
-            line += (
-                f"\n  {args.baseline:>10s}: collect {row['baseline_collect_ms']:7.1f} ms, learn "
-                f"{row['baseline_learn_ms']:7.1f} ms, "
-                f"iteration {row['baseline_config_iteration_ms']:7.1f} ms; "
-                f"this / {args.baseline}: iteration {row['iteration_vs_baseline']:.3f}, "
-                f"collect {row['collect_vs_baseline']:.3f}"
-            )
-        print(line, flush=True)
-    if not args.skip_network:
-        n_fwd = 512 if 512 in nums else nums[0]
-        payload["networks"] = network_comparison(base, n_fwd, args.repeats)
-        write_json(args.out, payload)
-        payload["network"] = network_rows(
-            dataclasses.replace(base, q_network="cnn", observation="map"), n_fwd, peak, args.repeats
-        )
-        write_json(args.out, payload)
+        print(trainer_line(n, row, args.baseline), flush=True)
+    return rows
+
+
+def measure_networks(
+    args: argparse.Namespace, base: dqn.DQNConfig, nums: list[int], peak: float, payload: dict
+) -> None:
+    """The network comparison and the CNN implementations into ``payload`` (written after each)."""
+    n_fwd = 512 if 512 in nums else nums[0]
+    payload["networks"] = network_comparison(base, n_fwd, args.repeats)
+    write_json(args.out, payload)
+    payload["network"] = network_rows(
+        dataclasses.replace(base, q_network="cnn", observation="map"), n_fwd, peak, args.repeats
+    )
+    write_json(args.out, payload)
+
+
+def print_trainer_table(rows: list[dict], base: dqn.DQNConfig, baseline: str | None) -> None:
+    """The trainer rows as a Markdown table, after a blank line."""
     print()
     print(
         markdown_table(
@@ -306,44 +334,68 @@ def main(argv=None) -> int:
             ]
             + (
                 [
-                    ("baseline_config_iteration_ms", f"ms per iteration at {args.baseline}"),
+                    ("baseline_config_iteration_ms", f"ms per iteration at {baseline}"),
                     ("iteration_vs_baseline", "iteration this / baseline"),
-                    ("baseline_env_steps_per_s", f"env steps/s at {args.baseline}"),
+                    ("baseline_env_steps_per_s", f"env steps/s at {baseline}"),
                     ("collect_vs_baseline", "collect this / baseline"),
                 ]
-                if args.baseline
+                if baseline
                 else []
             ),
         )
     )
+
+
+def print_network_tables(payload: dict) -> None:
+    """The network comparison and the CNN implementations as Markdown tables."""
+    print()
+    print(
+        markdown_table(
+            payload["networks"],
+            [
+                ("network", "network"),
+                ("forward_ms", "forward ms"),
+                ("forward_speedup", "x (16, 32) CNN"),
+                ("grad_ms", "grad ms"),
+                ("grad_speedup", "x (16, 32) CNN"),
+            ],
+        )
+    )
+    print()
+    print(
+        markdown_table(
+            payload["network"],
+            [
+                ("conv", "conv"),
+                ("dtype", "dtype"),
+                ("forward_ms", "forward ms"),
+                ("forward_of_peak", "of peak"),
+                ("grad_ms", "grad ms"),
+                ("grad_of_peak", "of peak"),
+            ],
+        )
+    )
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    checked = check_args(args)
+    if checked is None:
+        return 2
+    nums, base_values, base = checked
+    info = machine()
+    print(f"train throughput on {info['cpu']} ({info['cores']} cores, {info['backend']}), {info['date']}")
+    peak = matmul_peak()
+    print(f"  matmul peak (2048^2 float32): {peak / 1e9:.0f} GFLOP/s", flush=True)
+    payload = {"benchmark": "train_throughput", "machine": info, "args": vars(args)}
+    payload["matmul_gflops"] = peak / 1e9
+    libs, values = trainer_libraries(args, base_values)
+    rows = trainer_rows(args, libs, values, nums, payload)
     if not args.skip_network:
-        print()
-        print(
-            markdown_table(
-                payload["networks"],
-                [
-                    ("network", "network"),
-                    ("forward_ms", "forward ms"),
-                    ("forward_speedup", "x (16, 32) CNN"),
-                    ("grad_ms", "grad ms"),
-                    ("grad_speedup", "x (16, 32) CNN"),
-                ],
-            )
-        )
-        print()
-        print(
-            markdown_table(
-                payload["network"],
-                [
-                    ("conv", "conv"),
-                    ("dtype", "dtype"),
-                    ("forward_ms", "forward ms"),
-                    ("forward_of_peak", "of peak"),
-                    ("grad_ms", "grad ms"),
-                    ("grad_of_peak", "of peak"),
-                ],
-            )
-        )
+        measure_networks(args, base, nums, peak, payload)
+    print_trainer_table(rows, base, args.baseline)
+    if not args.skip_network:
+        print_network_tables(payload)
     path = write_json(args.out, payload)
     print(f"\nwrote {path}")
     return 0

@@ -21,9 +21,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import machine, markdown_table, time_jax, time_python, write_json  # noqa: E402
-from mars_jax import lidar, maps, maze, paths  # noqa: E402
-from mars_jax.cli import int_list  # noqa: E402
+from mars_jax.infra.cli import int_list  # noqa: E402
 from mars_jax.testing import reference  # noqa: E402
+from mars_jax.world import lattice, lidar, maps, maze, paths  # noqa: E402
 
 WINDOW_BOX = 45  # the local window
 WINDOW_BOUND = 100  # path-length bound of the local-window distance field
@@ -53,32 +53,33 @@ def half_explored(grids: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Arra
     return explored, agents
 
 
-def bench_size(size: int, num: int, plain: int, repeats: int, seed: int) -> list[dict]:
-    key = jax.random.key(seed)
-    k_maze, k_pos, k_half = jax.random.split(key, 3)
-    keys = jax.random.split(k_maze, num)
-    rows = []
-
-    def row(item, jax_batch_s, plain_s):
-        per = jax_batch_s / num
-        rows.append(
-            dict(
-                item=item,
-                size=size,
-                num=num,
-                jax_batch_s=jax_batch_s,
-                jax_us=per * 1e6,
-                plain_us=plain_s * 1e6,
-                speedup=plain_s / per,
-            )
+def add_row(rows: list[dict], item: str, size: int, num: int, jax_batch_s: float, plain_s: float) -> None:
+    """Append (and print) the row of ``item``: the JAX batch's seconds over ``num`` items beside
+    one plain item's seconds, per item and their ratio."""
+    per = jax_batch_s / num
+    rows.append(
+        dict(
+            item=item,
+            size=size,
+            num=num,
+            jax_batch_s=jax_batch_s,
+            jax_us=per * 1e6,
+            plain_us=plain_s * 1e6,
+            speedup=plain_s / per,
         )
-        us, plain_us = per * 1e6, plain_s * 1e6
-        print(
-            f"  {item:<28} {size:>4}  jax {us:10.1f} us  plain {plain_us:10.1f} us  x{plain_s / per:7.1f}",
-            flush=True,
-        )
+    )
+    us, plain_us = per * 1e6, plain_s * 1e6
+    print(
+        f"  {item:<28} {size:>4}  jax {us:10.1f} us  plain {plain_us:10.1f} us  x{plain_s / per:7.1f}",
+        flush=True,
+    )
 
-    # Maze generation.
+
+def bench_maze(
+    rows: list[dict], size: int, keys: jax.Array, plain: int, repeats: int, seed: int
+) -> jax.Array:
+    """Time maze generation (a row into ``rows``); returns the mazes of ``keys``."""
+    num = keys.shape[0]
     gen = jax.jit(lambda k: maze.generate_batch(k, size))
     t_jax = time_jax(gen, keys, repeats=repeats)
     lat = maze.lattice(size)
@@ -88,25 +89,37 @@ def bench_size(size: int, num: int, plain: int, repeats: int, seed: int) -> list
         right, down = rng.random((lat.n, lat.n - 1)), rng.random((lat.n - 1, lat.n))
         reference.render(*reference.prim_tree(right, down), size)
 
-    row("maze generation", t_jax, time_python(plain_maze, list(range(max(2, plain // 4))), repeats=3))
+    t_plain = time_python(plain_maze, list(range(max(2, plain // 4))), repeats=3)
+    add_row(rows, "maze generation", size, num, t_jax, t_plain)
+    return gen(keys)
 
-    grids = gen(keys)
-    truth_np = np.asarray(grids)
-    pos = jax.vmap(maze.sample_free_cell)(jax.random.split(k_pos, num), grids)
-    pos_np = np.asarray(pos)
-    sub = list(range(min(plain, num)))
 
-    # LiDAR: one scan per agent (the revealed patch, and merged into a full map).
+def bench_lidar(
+    rows: list[dict], size: int, grids: jax.Array, pos: jax.Array, sub: list[int], repeats: int
+) -> None:
+    """Time LiDAR: one scan per agent (the revealed patch, and merged into a full map)."""
+    num = len(grids)
+    truth_np, pos_np = np.asarray(grids), np.asarray(pos)
     blank = np.zeros_like(truth_np[0])
     t_plain = time_python(lambda i: reference.lidar_reveal(blank, truth_np[i], pos_np[i]), sub * 4, repeats)
     scan_patch = jax.jit(jax.vmap(lidar.scan_patch))
-    row("lidar scan (patch)", time_jax(scan_patch, grids, pos, repeats=repeats), t_plain)
+    add_row(rows, "lidar scan (patch)", size, num, time_jax(scan_patch, grids, pos, repeats=repeats), t_plain)
     reveal = jax.jit(jax.vmap(lidar.reveal))
-    row(
-        "lidar scan (into map)", time_jax(reveal, jnp.zeros_like(grids), grids, pos, repeats=repeats), t_plain
-    )
+    t_jax = time_jax(reveal, jnp.zeros_like(grids), grids, pos, repeats=repeats)
+    add_row(rows, "lidar scan (into map)", size, num, t_jax, t_plain)
 
-    # BFS queries on half-explored maps.
+
+def bench_bfs(
+    rows: list[dict],
+    size: int,
+    grids: jax.Array,
+    pos: jax.Array,
+    k_half: jax.Array,
+    sub: list[int],
+    repeats: int,
+) -> None:
+    """Time the BFS queries on half-explored maps, and the full field from ``pos`` on the truth."""
+    num = len(grids)
     explored, agents = half_explored(grids, k_half)
     known_free = explored == maps.FREE
     front = jax.vmap(maps.frontier)(explored)
@@ -118,36 +131,44 @@ def bench_size(size: int, num: int, plain: int, repeats: int, seed: int) -> list
         box = np.asarray(_crop_np(kf_np[i], ag_np[i], WINDOW_BOX))
         reference.bfs_distances(box, centre, WINDOW_BOUND)
 
-    row(
-        "bfs local window field",
-        time_jax(local, known_free, agents, repeats=repeats),
-        time_python(plain_local, sub, repeats),
-    )
+    t_jax = time_jax(local, known_free, agents, repeats=repeats)
+    add_row(rows, "bfs local window field", size, num, t_jax, time_python(plain_local, sub, repeats))
     t_plain = time_python(lambda i: reference.nearest_target(kf_np[i], front_np[i], ag_np[i]), sub, repeats)
     near = jax.jit(jax.vmap(lambda f, t, p: paths.nearest_target(f, t, p, size * size)))
-    row("bfs nearest frontier", time_jax(near, known_free, front, agents, repeats=repeats), t_plain)
-    near_lattice = jax.jit(jax.vmap(lambda f, t, p: paths.nearest_target_lattice(f, t, p, size * size)))
-    row(
-        "bfs nearest frontier, lattice",
-        time_jax(near_lattice, known_free, front, agents, repeats=repeats),
-        t_plain,
-    )
+    t_jax = time_jax(near, known_free, front, agents, repeats=repeats)
+    add_row(rows, "bfs nearest frontier", size, num, t_jax, t_plain)
+    near_lattice = jax.jit(jax.vmap(lambda f, t, p: lattice.nearest_target_lattice(f, t, p, size * size)))
+    t_jax = time_jax(near_lattice, known_free, front, agents, repeats=repeats)
+    add_row(rows, "bfs nearest frontier, lattice", size, num, t_jax, t_plain)
     dist = np.asarray(near(known_free, front, agents)[2])
     rows[-1]["frontier_dist_mean"] = float(dist.mean())
     rows[-1]["frontier_dist_max"] = int(dist.max())
     print(
         f"    nearest-frontier distance: mean {dist.mean():.0f}, max {dist.max()} (a batch waits for its max)"
     )
+    truth_np, pos_np = np.asarray(grids), np.asarray(pos)
     free = grids == maps.FREE
     free_np = truth_np == maps.FREE
     full = jax.jit(jax.vmap(lambda f, p: paths.bfs_distances(f, p, size * size)))
-    row(
-        "bfs full field (worst case)",
-        time_jax(full, free, pos, repeats=max(1, repeats // 2)),
-        time_python(
-            lambda i: reference.bfs_distances(free_np[i], pos_np[i]), sub[: max(2, len(sub) // 4)], 1
-        ),
+    t_jax = time_jax(full, free, pos, repeats=max(1, repeats // 2))
+    t_plain = time_python(
+        lambda i: reference.bfs_distances(free_np[i], pos_np[i]), sub[: max(2, len(sub) // 4)], 1
     )
+    add_row(rows, "bfs full field (worst case)", size, num, t_jax, t_plain)
+
+
+def bench_size(size: int, num: int, plain: int, repeats: int, seed: int) -> list[dict]:
+    """The rows of every timed item at maze side ``size``: ``num`` items a JAX batch, ``plain``
+    of them (fewer for the slow ones) for the plain versions."""
+    key = jax.random.key(seed)
+    k_maze, k_pos, k_half = jax.random.split(key, 3)
+    keys = jax.random.split(k_maze, num)
+    rows = []
+    grids = bench_maze(rows, size, keys, plain, repeats, seed)
+    pos = jax.vmap(maze.sample_free_cell)(jax.random.split(k_pos, num), grids)
+    sub = list(range(min(plain, num)))
+    bench_lidar(rows, size, grids, pos, sub, repeats)
+    bench_bfs(rows, size, grids, pos, k_half, sub, repeats)
     return rows
 
 

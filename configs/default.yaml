@@ -1,7 +1,7 @@
 # The default run: `python train.py --num-envs 512` on a 2-core CPU in under 30 minutes.
 # Trains at 50x50 (the size of the shipped model's quality bar). How it departs from the paper
 # (configs/paper.yaml) and what each departure buys: docs/training.md.
-# Every key is a field of mars_jax.dqn.DQNConfig; override any of them as key=value.
+# Every key is a field of mars_jax.learn.config.DQNConfig; override any of them as key=value.
 
 # environment (the training MDP)
 size: 50

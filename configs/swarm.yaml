@@ -1,9 +1,9 @@
 # MARS-k learnt in the swarm: `python train.py --config configs/swarm.yaml`, k = 5 at
 # 50x50, within 30 minutes on 2 CPU cores; ships checkpoints/swarm/. Every agent's decision is a
-# transition of the one shared network (mars_jax/swarm_mdp.py); its reward is the swarm's Eq. 1
+# transition of the one shared network (mars_jax/envs/swarm_mdp.py); its reward is the swarm's Eq. 1
 # for its move (new squares to the swarm minus its own steps). What it observes and why, and how
 # it compares: docs/training.md, "MARS-k trained in the swarm".
-# Every key is a field of mars_jax.dqn.DQNConfig; override any of them as key=value.
+# Every key is a field of mars_jax.learn.config.DQNConfig; override any of them as key=value.
 
 # the swarm
 num_agents: 5

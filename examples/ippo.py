@@ -4,7 +4,7 @@ style: a worked example of training your own multi-agent code on ``JaxMARLSwarm`
     python examples/ippo.py                                  # 15x15, k = 5: about a minute on 2 CPU cores
     python examples/ippo.py --size 50 --total-steps 400000   # 50x50, k = 5
 
-What it uses: ``JaxMARLSwarm`` (``mars_jax.jaxmarl_adapter``) under JaxMARL's ``LogWrapper``,
+What it uses: ``JaxMARLSwarm`` (``mars_jax.adapters.jaxmarl``) under JaxMARL's ``LogWrapper``,
 ``jax.vmap`` of ``reset`` and ``step`` over ``--num-envs`` envs, the ``"team"`` observation (25
 clusters x 16 numbers: the planner's features and what the agent's teammate table says near each
 cluster) with ``sharing="intents"`` (positions and goals exchanged at rendez-vous), and
@@ -15,7 +15,7 @@ in a pure ``train(key)`` built from ``lax.scan`` (``make_train``).
 
 The script runs the update in jitted chunks so it can print progress, then writes
 ``--out``/``metrics.json``, ``learning_curve.png`` and ``eval.json``: the policy (argmax of the
-masked logits) as ``ippo-k`` beside greedy-k (SPEC's maps) and coord-greedy-k (the same
+masked logits) as ``ippo-k`` beside greedy-k (the default maps) and coord-greedy-k (the same
 information) on unseen mazes, with eval.py's swarm metrics (total steps, makespan, overlap, the
 paper's reward).
 """
@@ -38,9 +38,11 @@ import optax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mars_jax import evaluation, observations, policies, swarm_mdp  # noqa: E402
-from mars_jax.env import GREEDY, SwarmEnv  # noqa: E402
-from mars_jax.types import EnvConfig, EnvParams  # noqa: E402
+from mars_jax.envs import observations, policies, swarm_mdp  # noqa: E402
+from mars_jax.envs.base import GREEDY  # noqa: E402
+from mars_jax.envs.swarm import SwarmEnv  # noqa: E402
+from mars_jax.envs.types import EnvConfig, EnvParams  # noqa: E402
+from mars_jax.evaluate import evaluation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,7 +170,7 @@ def make_env(config: IPPOConfig):
     """``LogWrapper(JaxMARLSwarm(...))`` of the config."""
     from jaxmarl.wrappers.baselines import LogWrapper
 
-    from mars_jax.jaxmarl_adapter import JaxMARLSwarm
+    from mars_jax.adapters.jaxmarl import JaxMARLSwarm
 
     return LogWrapper(
         JaxMARLSwarm(
@@ -280,7 +282,7 @@ def ippo_policy(config: IPPOConfig, params: Any, env: SwarmEnv) -> policies.Poli
 
 
 def score(config: IPPOConfig, params: Any, key: jax.Array, episodes: int) -> dict:
-    """ippo-k, greedy-k (SPEC's maps) and coord-greedy-k (the policy's sharing option) on the same
+    """ippo-k, greedy-k (the default maps) and coord-greedy-k (the policy's sharing option) on the same
     unseen mazes: eval.py's swarm metrics per system, and steps and makespan over greedy-k's."""
     k, size = config.num_agents, config.size
     base = dict(size=size, num_agents=k, observation=config.observation, train=False)
@@ -304,30 +306,19 @@ def score(config: IPPOConfig, params: Any, key: jax.Array, episodes: int) -> dic
 
 
 def plot(rows: list[dict], path: Path, title: str) -> None:
-    import matplotlib
+    """The learning curve of the log rows (``plots.learning_curve``)."""
+    from mars_jax.evaluate import plots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    x = np.array([r["env_steps"] for r in rows]) / 1e3
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    for ax, key, label in zip(
-        axes,
-        ("episode_return", "makespan", "entropy"),
-        ("an agent's return per maze (Eq. 1)", "makespan of the mazes that ended", "policy entropy"),
-        strict=True,
-    ):
-        ax.plot(x, [r[key] for r in rows], lw=1.3)
-        ax.set_xlabel("agent transitions (thousands)")
-        ax.set_title(label, fontsize=9)
-        ax.grid(alpha=0.3)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    panels = [
+        ("episode_return", "an agent's return per maze (Eq. 1)"),
+        ("makespan", "makespan of the mazes that ended"),
+        ("entropy", "policy entropy"),
+    ]
+    plots.learning_curve(rows, panels, path, title, x_scale=1e3, x_label="agent transitions (thousands)")
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``main``."""
     p = argparse.ArgumentParser(prog="examples/ippo.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--size", type=int, default=15)
     p.add_argument("--num-agents", type=int, default=5)
@@ -339,8 +330,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-episodes", type=int, default=32)
     p.add_argument("--out", default="runs/ippo", help="output directory (must be new or empty)")
     p.add_argument("--overwrite", action="store_true")
-    args = p.parse_args(argv)
-    c = IPPOConfig()
+    return p
+
+
+def check_args(args: argparse.Namespace, c: IPPOConfig) -> bool:
+    """Whether ``args`` are good (``c``: the default config, for its minibatches) and JaxMARL is
+    installed; the first problem is printed as a usage error."""
     actors = args.num_agents * args.num_envs
     problems = [
         (args.size < 15, f"--size must be >= 15, got {args.size}"),
@@ -356,12 +351,69 @@ def main(argv: list[str] | None = None) -> int:
     for bad, message in problems:
         if bad:
             print(f"ippo.py: error: {message}", file=sys.stderr)
-            return 2
+            return False
     try:
         import jaxmarl  # noqa: F401
     except ImportError:
         print("ippo.py: error: jaxmarl is not installed: pip install -e '.[jaxmarl]'", file=sys.stderr)
+        return False
+    return True
+
+
+def log_row(runner: Any, m: dict, start: float) -> dict:
+    """The log row of a chunk of updates (``m``: its metrics, on the host)."""
+    ended = m["episodes"].sum()
+    return {
+        "update": int(runner.update),
+        "env_steps": int(m["env_steps"][-1]),
+        "wall_s": round(time.perf_counter() - start, 1),
+        "reward_per_step": float(m["reward_per_step"].mean()),
+        "episode_return": float((m["episode_return"] * m["episodes"]).sum() / max(ended, 1)),
+        "makespan": float((m["makespan"] * m["episodes"]).sum() / max(ended, 1)),
+        "episodes": int(ended),
+        "loss": float(m["loss"].mean()),
+        "entropy": float(m["entropy"].mean()),
+    }
+
+
+def train_loop(config: IPPOConfig, runner: Any, chunk, start: float) -> tuple[Any, list[dict]]:
+    """Run ``chunk`` (jitted updates) until the config's updates are done or the user interrupts:
+    (the runner state, the log rows)."""
+    rows = []
+    try:
+        while int(runner.update) < config.num_updates:
+            runner, m = chunk(runner)
+            row = log_row(runner, jax.device_get(m), start)
+            rows.append(row)
+            print(
+                f"update {row['update']:5d}  transitions {row['env_steps']:8d}  {row['wall_s']:7.1f}s  "
+                f"return {row['episode_return']:7.1f}  makespan {row['makespan']:6.1f} "
+                f"({row['episodes']} mazes)  entropy {row['entropy']:.2f}",
+                flush=True,
+            )
+    except KeyboardInterrupt:
+        print("interrupted: scoring the policy so far", file=sys.stderr)
+    return runner, rows
+
+
+def print_report(config: IPPOConfig, report: dict, episodes: int) -> None:
+    """A line per system of the final score on unseen mazes."""
+    k = config.num_agents
+    for name, row in report["systems"].items():
+        print(
+            f"unseen {config.size}x{config.size} mazes ({episodes}): {name:>15}  steps "
+            f"{row['steps']:8.1f} ({row['steps_vs_greedy']:.3f} of greedy-{k})  makespan "
+            f"{row['makespan']:7.1f} ({row['makespan_vs_greedy']:.3f})  overlap {row['overlap']:.3f}  "
+            f"reward {row['reward']:8.1f}"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    c = IPPOConfig()
+    if not check_args(args, c):
         return 2
+    out = Path(args.out)
     config = dataclasses.replace(
         c,
         size=args.size,
@@ -383,37 +435,13 @@ def main(argv: list[str] | None = None) -> int:
 
     key, k_eval = jax.random.split(jax.random.key(args.seed))
     runner = jax.jit(init)(key)
-    rows, start = [], time.perf_counter()
+    start = time.perf_counter()
     print(
         f"IPPO at {config.size}x{config.size}, k = {config.num_agents}: {config.num_updates} updates of "
         f"{config.num_envs} envs x {config.num_steps} rounds ({config.num_actors} actors)",
         flush=True,
     )
-    try:
-        while int(runner.update) < config.num_updates:
-            runner, m = chunk(runner)
-            m = jax.device_get(m)
-            ended = m["episodes"].sum()
-            row = {
-                "update": int(runner.update),
-                "env_steps": int(m["env_steps"][-1]),
-                "wall_s": round(time.perf_counter() - start, 1),
-                "reward_per_step": float(m["reward_per_step"].mean()),
-                "episode_return": float((m["episode_return"] * m["episodes"]).sum() / max(ended, 1)),
-                "makespan": float((m["makespan"] * m["episodes"]).sum() / max(ended, 1)),
-                "episodes": int(ended),
-                "loss": float(m["loss"].mean()),
-                "entropy": float(m["entropy"].mean()),
-            }
-            rows.append(row)
-            print(
-                f"update {row['update']:5d}  transitions {row['env_steps']:8d}  {row['wall_s']:7.1f}s  "
-                f"return {row['episode_return']:7.1f}  makespan {row['makespan']:6.1f} "
-                f"({row['episodes']} mazes)  entropy {row['entropy']:.2f}",
-                flush=True,
-            )
-    except KeyboardInterrupt:
-        print("interrupted: scoring the policy so far", file=sys.stderr)
+    runner, rows = train_loop(config, runner, chunk, start)
     (out / "metrics.json").write_text(json.dumps(rows, indent=1) + "\n")
     if rows:
         title = f"IPPO on JaxMARLSwarm, {config.size}x{config.size}, k = {config.num_agents}"
@@ -421,14 +449,7 @@ def main(argv: list[str] | None = None) -> int:
     report = {"systems": score(config, runner.train_state[0], k_eval, args.eval_episodes)}
     report.update(config=dataclasses.asdict(config), wall_s=round(time.perf_counter() - start, 1))
     (out / "eval.json").write_text(json.dumps(report, indent=1) + "\n")
-    k = config.num_agents
-    for name, row in report["systems"].items():
-        print(
-            f"unseen {config.size}x{config.size} mazes ({args.eval_episodes}): {name:>15}  steps "
-            f"{row['steps']:8.1f} ({row['steps_vs_greedy']:.3f} of greedy-{k})  makespan "
-            f"{row['makespan']:7.1f} ({row['makespan_vs_greedy']:.3f})  overlap {row['overlap']:.3f}  "
-            f"reward {row['reward']:8.1f}"
-        )
+    print_report(config, report, args.eval_episodes)
     return 0
 
 

@@ -39,9 +39,12 @@ import optax
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mars_jax import evaluation, policies  # noqa: E402
-from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv  # noqa: E402
-from mars_jax.types import EnvConfig, EnvParams  # noqa: E402
+from mars_jax.envs import policies  # noqa: E402
+from mars_jax.envs.base import GREEDY  # noqa: E402
+from mars_jax.envs.exploration import ExplorationEnv  # noqa: E402
+from mars_jax.envs.swarm import SwarmEnv  # noqa: E402
+from mars_jax.envs.types import EnvConfig, EnvParams  # noqa: E402
+from mars_jax.evaluate import evaluation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +167,7 @@ def make_env(config: PPOConfig):
     params = EnvParams(max_rounds=config.max_rounds, charge_relocation=True)
     params = env.params_with_maze_bank(jax.random.key(2**20 + config.size), config.maze_bank, params)
     if config.gymnax:
-        from mars_jax.gymnax_adapter import GymnaxExploration
+        from mars_jax.adapters.gymnax import GymnaxExploration
 
         return GymnaxExploration(env), env, params
     return env, env, params
@@ -291,30 +294,19 @@ def score(config: PPOConfig, params: Any, key: jax.Array, episodes: int) -> dict
 
 
 def plot(rows: list[dict], path: Path, title: str) -> None:
-    import matplotlib
+    """The learning curve of the log rows (``plots.learning_curve``)."""
+    from mars_jax.evaluate import plots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    x = np.array([r["env_steps"] for r in rows]) / 1e3
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    for ax, k, label in zip(
-        axes,
-        ("maze_return", "reward_per_step", "entropy"),
-        ("return of the mazes that ended (Eq. 1)", "reward per step", "policy entropy"),
-        strict=True,
-    ):
-        ax.plot(x, [r[k] for r in rows], lw=1.3)
-        ax.set_xlabel("env steps (thousands)")
-        ax.set_title(label, fontsize=9)
-        ax.grid(alpha=0.3)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    panels = [
+        ("maze_return", "return of the mazes that ended (Eq. 1)"),
+        ("reward_per_step", "reward per step"),
+        ("entropy", "policy entropy"),
+    ]
+    plots.learning_curve(rows, panels, path, title, x_scale=1e3, x_label="env steps (thousands)")
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``main``."""
     p = argparse.ArgumentParser(prog="examples/ppo.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--size", type=int, default=15)
     p.add_argument("--num-envs", type=int, default=64)
@@ -326,7 +318,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gymnax", action="store_true", help="step through the gymnax adapter")
     p.add_argument("--out", default="runs/ppo", help="output directory (must be new or empty)")
     p.add_argument("--overwrite", action="store_true")
-    args = p.parse_args(argv)
+    return p
+
+
+def check_args(args: argparse.Namespace) -> bool:
+    """Whether ``args`` are good; the first problem is printed as a usage error."""
     problems = [
         (args.size < 15, f"--size must be >= 15, got {args.size}"),
         (args.num_envs < 1 or args.num_steps < 1, "--num-envs and --num-steps must be >= 1"),
@@ -339,12 +335,56 @@ def main(argv: list[str] | None = None) -> int:
     for bad, message in problems:
         if bad:
             print(f"ppo.py: error: {message}", file=sys.stderr)
-            return 2
+            return False
     if args.num_envs * args.num_steps % 4:
         print(
             "ppo.py: error: --num-envs x --num-steps must be a multiple of 4 (minibatches)", file=sys.stderr
         )
+        return False
+    return True
+
+
+def log_row(runner: Any, m: dict, start: float) -> dict:
+    """The log row of a chunk of updates (``m``: its metrics, on the host)."""
+    ended = m["mazes"].sum()
+    row = {
+        "update": int(runner.update),
+        "env_steps": int(m["env_steps"][-1]),
+        "wall_s": round(time.perf_counter() - start, 1),
+        "reward_per_step": float(m["reward_per_step"].mean()),
+        "maze_return": float((m["maze_return"] * m["mazes"]).sum() / max(ended, 1)),
+        "mazes": int(ended),
+        "loss": float(m["loss"].mean()),
+        "entropy": float(m["entropy"].mean()),
+    }
+    return row
+
+
+def train_loop(config: PPOConfig, runner: Any, chunk, start: float) -> tuple[Any, list[dict]]:
+    """Run ``chunk`` (jitted updates) until the config's updates are done or the user interrupts:
+    (the runner state, the log rows)."""
+    rows = []
+    try:
+        while int(runner.update) < config.num_updates:
+            runner, m = chunk(runner)
+            row = log_row(runner, jax.device_get(m), start)
+            rows.append(row)
+            print(
+                f"update {row['update']:5d}  steps {row['env_steps']:8d}  {row['wall_s']:7.1f}s  "
+                f"reward/step {row['reward_per_step']:6.2f}  maze return {row['maze_return']:8.1f} "
+                f"({row['mazes']} mazes)  entropy {row['entropy']:.2f}",
+                flush=True,
+            )
+    except KeyboardInterrupt:
+        print("interrupted: scoring the policy so far", file=sys.stderr)
+    return runner, rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not check_args(args):
         return 2
+    out = Path(args.out)
     config = PPOConfig(
         size=args.size,
         num_envs=args.num_envs,
@@ -357,35 +397,12 @@ def main(argv: list[str] | None = None) -> int:
     chunk = jax.jit(lambda r: jax.lax.scan(update, r, None, args.log_every))
     key, k_eval = jax.random.split(jax.random.key(args.seed))
     runner = jax.jit(init)(key)
-    rows, start = [], time.perf_counter()
+    start = time.perf_counter()
     print(
         f"PPO at {config.size}x{config.size}: {config.num_updates} updates of "
         f"{config.num_envs} envs x {config.num_steps} steps"
     )
-    try:
-        while int(runner.update) < config.num_updates:
-            runner, m = chunk(runner)
-            m = jax.device_get(m)
-            ended = m["mazes"].sum()
-            row = {
-                "update": int(runner.update),
-                "env_steps": int(m["env_steps"][-1]),
-                "wall_s": round(time.perf_counter() - start, 1),
-                "reward_per_step": float(m["reward_per_step"].mean()),
-                "maze_return": float((m["maze_return"] * m["mazes"]).sum() / max(ended, 1)),
-                "mazes": int(ended),
-                "loss": float(m["loss"].mean()),
-                "entropy": float(m["entropy"].mean()),
-            }
-            rows.append(row)
-            print(
-                f"update {row['update']:5d}  steps {row['env_steps']:8d}  {row['wall_s']:7.1f}s  "
-                f"reward/step {row['reward_per_step']:6.2f}  maze return {row['maze_return']:8.1f} "
-                f"({row['mazes']} mazes)  entropy {row['entropy']:.2f}",
-                flush=True,
-            )
-    except KeyboardInterrupt:
-        print("interrupted: scoring the policy so far", file=sys.stderr)
+    runner, rows = train_loop(config, runner, chunk, start)
     (out / "metrics.json").write_text(json.dumps(rows, indent=1) + "\n")
     if rows:
         plot(rows, out / "learning_curve.png", f"PPO, {config.size}x{config.size}, {config.num_envs} envs")

@@ -15,7 +15,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from mars_jax import maze  # noqa: E402
+from mars_jax.world import maze  # noqa: E402
 
 # XLA's persistent compilation cache, shared by the xdist workers and the subprocesses the tests
 # start (train.py runs, the SIGKILL test, the two-device run): the same tiny configs compile once

@@ -7,7 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mars_jax import dqn, maps
+from mars_jax.learn import dqn
+from mars_jax.world import maps
 
 
 def two_corridors():

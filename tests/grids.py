@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mars_jax import maps
+from mars_jax.world import maps
 
 LEGEND = {"#": maps.WALL, ".": maps.FREE, "?": maps.UNKNOWN}
 

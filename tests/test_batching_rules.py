@@ -1,4 +1,4 @@
-"""The batch-level rules (``batching.where_needed``, ``moves.walk``, ``moves.rendezvous``,
+"""The batch-level rules (``batching.where_needed``, ``walking.walk``, ``rendezvous.rendezvous``,
 ``planners.greedy_global`` under ``jax.vmap``) give every item exactly its own result."""
 
 import dataclasses
@@ -8,8 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps, moves, planners, rollout
-from mars_jax.env import GREEDY, SwarmEnv
+from mars_jax.envs import planners, rendezvous, rollout, walking
+from mars_jax.envs.base import GREEDY
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.world import maps
 
 B = 40  # items: the walk's tiers run 40, 20, 10 (MIN_TIER 8); the planner's compact branch holds 5
 
@@ -47,12 +49,12 @@ def test_batched_walk_equals_each_items_walk(mid_exploration, seed, count_own):
     assert len(set(np.asarray(args[-1]).tolist())) > 3  # walks of several lengths
     # Another agent's map as the "own" map, so that own-map and swarm counts differ.
     args = (args[0], jnp.roll(args[1], 1, axis=0), *args[2:])
-    walk = lambda *a: moves.walk(*a, env.cfg, count_own)  # noqa: E731
+    walk = lambda *a: walking.walk(*a, env.cfg, count_own)  # noqa: E731
     batched = jax.jit(jax.vmap(walk))(*args)
     single = jax.jit(walk)
     for i in range(B):
         one = single(*(x[i] for x in args))
-        for name, got, want in zip(moves.Walk._fields, batched, one):
+        for name, got, want in zip(walking.Walk._fields, batched, one):
             np.testing.assert_array_equal(np.asarray(got[i]), np.asarray(want), err_msg=f"item {i}: {name}")
 
 
@@ -86,7 +88,7 @@ def test_where_needed_with_unbatched_arguments(needing):
     unbatched and a batched one is gathered with the items. The needing sets include ones
     without item 0 (the gathered branch's unused slots point there: a rule that wrote them
     would hand item 0 ``fn``'s result) and ones that fill the 5 gathered slots exactly."""
-    from mars_jax import batching
+    from mars_jax.world import batching
 
     table = jnp.arange(12.0).reshape(3, 4)
     x = jnp.arange(B, dtype=jnp.float32)
@@ -111,8 +113,8 @@ def test_walk_past_the_looked_up_head_equals_the_reference(stride):
     path is walked whole and cut at 0, head - 1, head, the first stride multiple past the head
     and one more (24 items: two tiers). The maps, counts and scanned cells equal a plain walk
     that scans every stop."""
-    from mars_jax import maze, paths
     from mars_jax.testing import reference
+    from mars_jax.world import maze, paths
 
     size, mazes = 31, 4
     cfg = dataclasses.replace(SwarmEnv(size=size).cfg, path_bound=7, scan_stride=stride)
@@ -141,7 +143,7 @@ def test_walk_past_the_looked_up_head_equals_the_reference(stride):
         for steps in (int(length), 0, head - 1, head, tail0, tail0 + 1):
             items.append((t, own, scanned, np.maximum(own, other), path, steps))
     args = [jnp.asarray(np.stack(x)) for x in zip(*items)]
-    got = jax.jit(jax.vmap(lambda *a: moves.walk(*a, cfg, True)))(*args)
+    got = jax.jit(jax.vmap(lambda *a: walking.walk(*a, cfg, True)))(*args)
     for i, (t, own_before, scanned, swarm, path, steps) in enumerate(items):
         own, scanned = own_before.copy(), scanned.copy()
         for s in range(1, steps + 1):
@@ -188,7 +190,7 @@ def test_rendezvous_equals_the_pairwise_union(n, meeting):
     pos[:meeting] = rng.integers(0, size, (meeting, k, 2))
     pos[: meeting // 4, 1] = pos[: meeting // 4, 0] + np.array([3, 4])  # exactly 5 apart: in range
     pos[meeting // 4 : meeting // 2, 1] = pos[meeting // 4 : meeting // 2, 0] + np.array([3, 5])  # not
-    got = np.asarray(jax.jit(jax.vmap(moves.rendezvous, in_axes=(0, 0, None)))(agent_maps, pos, 5.0))
+    got = np.asarray(jax.jit(jax.vmap(rendezvous.rendezvous, in_axes=(0, 0, None)))(agent_maps, pos, 5.0))
     want, met = pairwise_union(agent_maps, pos, np.full(n, 5.0))
     for e in range(n):
         np.testing.assert_array_equal(got[e], want[e], err_msg=f"env {e}")
@@ -197,11 +199,11 @@ def test_rendezvous_equals_the_pairwise_union(n, meeting):
         sum((pairwise_union(agent_maps[e : e + 1], pos[e : e + 1], [5.0])[1] > 0) for e in range(n))
     )
     if (n, meeting) == (40, 13):  # 5 envs a chunk: the last chunk is partial
-        assert envs_met % max(1, n // moves.RENDEZVOUS_FRACTION) != 0
+        assert envs_met % max(1, n // rendezvous.RENDEZVOUS_FRACTION) != 0
     if meeting // 4:  # the pairs 5 apart met
         m = meeting // 4
         assert (got[:m, 0] >= np.maximum(agent_maps[:m, 0], agent_maps[:m, 1])).all()
-    one = jax.jit(moves.rendezvous)(agent_maps[0], pos[0], 5.0)
+    one = jax.jit(rendezvous.rendezvous)(agent_maps[0], pos[0], 5.0)
     np.testing.assert_array_equal(np.asarray(one), got[0])
 
 
@@ -216,23 +218,23 @@ def test_rendezvous_batching_rule_takes_any_batched_arguments(in_axes):
     ranges = rng.choice([0.5, 4.0, 20.0], n).astype(np.float32)
     args = [agent_maps, pos, ranges]
     args = [x if ax == 0 else x[0] for x, ax in zip(args, in_axes)]
-    got = np.asarray(jax.jit(jax.vmap(moves.rendezvous, in_axes=in_axes))(*args))
+    got = np.asarray(jax.jit(jax.vmap(rendezvous.rendezvous, in_axes=in_axes))(*args))
     full = [x if ax == 0 else np.broadcast_to(x, (n, *x.shape)) for x, ax in zip(args, in_axes)]
     want, met = pairwise_union(*full)
     np.testing.assert_array_equal(got, want)
     assert met > 0
-    nested = jax.jit(jax.vmap(jax.vmap(moves.rendezvous, in_axes=in_axes), in_axes=in_axes))
+    nested = jax.jit(jax.vmap(jax.vmap(rendezvous.rendezvous, in_axes=in_axes), in_axes=in_axes))
     twice = [x.reshape(3, 4, *x.shape[1:]) if ax == 0 else x for x, ax in zip(args, in_axes)]
     np.testing.assert_array_equal(np.asarray(nested(*twice)).reshape(want.shape), want)
 
 
 @pytest.mark.parametrize("size", [8, 15, 21, 31])
 def test_patch_windows_read_and_write_as_a_crop(size):
-    """The walk's windows (``moves._read`` / ``_centred`` / ``_windowed`` / ``_write``) on grids
+    """The walk's windows (``walking._read`` / ``_centred`` / ``_windowed`` / ``_write``) on grids
     smaller than, as large as and larger than the LiDAR patch, at cells on every border: the
     centred patch equals ``lidar.patch`` (WALL off the grid), and writing a patch back through
     its window changes exactly the patch's cells on the grid (off-grid cells dropped)."""
-    from mars_jax import lidar
+    from mars_jax.world import lidar
 
     rng = np.random.default_rng(size)
     n = 24
@@ -241,13 +243,13 @@ def test_patch_windows_read_and_write_as_a_crop(size):
     cells[:4] = [[0, 0], [size - 1, size - 1], [0, size - 1], [size // 2, size // 2]]
     who = rng.permutation(n)[: n - 4].astype(np.int32)  # distinct items, not in order
     r = lidar.ray_table().radius
-    at = moves._window_at(jnp.asarray(cells[: n - 4]), 2 * r + 1, (size, size))
+    at = walking._window_at(jnp.asarray(cells[: n - 4]), 2 * r + 1, (size, size))
     lead = jnp.asarray(who)[:, None]
-    patches = np.asarray(moves._centred(moves._read(jnp.asarray(grids), lead, at), at, maps.WALL))
+    patches = np.asarray(walking._centred(walking._read(jnp.asarray(grids), lead, at), at, maps.WALL))
     patches_new = rng.integers(3, 6, patches.shape).astype(np.int8)  # codes no grid holds
-    windows = moves._windowed(jnp.asarray(patches_new), at, -1)
-    old = moves._read(jnp.asarray(grids), lead, at)
-    written = np.asarray(moves._write(jnp.asarray(grids), lead, at, jnp.where(windows < 0, old, windows)))
+    windows = walking._windowed(jnp.asarray(patches_new), at, -1)
+    old = walking._read(jnp.asarray(grids), lead, at)
+    written = np.asarray(walking._write(jnp.asarray(grids), lead, at, jnp.where(windows < 0, old, windows)))
     want = grids.copy()
     for m, (item, cell) in enumerate(zip(who, cells[: n - 4])):
         crop = np.asarray(lidar.patch(jnp.asarray(grids[item]), jnp.asarray(cell), r))
@@ -261,7 +263,7 @@ def test_patch_windows_read_and_write_as_a_crop(size):
 
 
 def test_walk_in_a_stack_equals_the_walk_of_its_agent(mid_exploration):
-    """``moves.walk(..., agent=i)`` on the swarm's stacks walks agent i's maps exactly as the
+    """``walking.walk(..., agent=i)`` on the swarm's stacks walks agent i's maps exactly as the
     plain walk does on them and leaves the other agents' maps as they were."""
     env, states, plans = mid_exploration
     truth, own, scanned, swarm, path, steps = walk_inputs(env, states, plans, np.random.default_rng(2))
@@ -270,10 +272,10 @@ def test_walk_in_a_stack_equals_the_walk_of_its_agent(mid_exploration):
     scanned_stack = jnp.stack([jnp.roll(scanned, j, axis=0) for j in range(k)], 1)
     agent = jnp.arange(B, dtype=jnp.int32) % k
     cfg = env.cfg
-    stacked = jax.jit(jax.vmap(lambda t, m, s, i, u, p, n: moves.walk(t, m, s, u, p, n, cfg, True, i)))
+    stacked = jax.jit(jax.vmap(lambda t, m, s, i, u, p, n: walking.walk(t, m, s, u, p, n, cfg, True, i)))
     got = stacked(truth, stack, scanned_stack, agent, swarm, path, steps)
     mine = lambda x: x[jnp.arange(B), agent]  # noqa: E731
-    plain = jax.jit(jax.vmap(lambda *a: moves.walk(*a, cfg, True)))
+    plain = jax.jit(jax.vmap(lambda *a: walking.walk(*a, cfg, True)))
     want = plain(truth, mine(stack), mine(scanned_stack), swarm, path, steps)
     np.testing.assert_array_equal(np.asarray(mine(got.agent_map)), np.asarray(want.agent_map))
     np.testing.assert_array_equal(np.asarray(mine(got.scanned)), np.asarray(want.scanned))

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from mars_jax import cli
+from mars_jax.infra import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -24,7 +24,7 @@ def test_int_list_parses_and_names_the_flag():
 
 
 def test_config_and_checkpoint_errors_are_usage_errors():
-    from mars_jax import checkpoint, config
+    from mars_jax.learn import checkpoint, config
 
     assert issubclass(config.ConfigError, cli.UsageError)
     assert issubclass(checkpoint.CheckpointError, cli.UsageError)

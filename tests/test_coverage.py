@@ -1,4 +1,4 @@
-"""The swarm's exploration metrics (mars_jax.coverage): the levels' makespans and the overlap
+"""The swarm's exploration metrics (mars_jax.envs.swarm_metrics): the levels' makespans and the overlap
 counted by hand on hand-made corridors."""
 
 import jax
@@ -6,8 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import coverage, lidar, maps, rollout
-from mars_jax.env import SwarmEnv
+from mars_jax.envs import rollout, swarm_metrics
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.world import lidar, maps
 
 L = 45
 
@@ -22,14 +23,14 @@ def corridor():
 def test_reached_by_hand():
     """20 of 40 FREE cells known reach 5%..50% (integer comparison: exactly 50% counts); a level
     already reached keeps its makespan."""
-    at = coverage.unreached().at[0].set(3)
-    out = np.asarray(coverage.reached(at, jnp.int32(20), jnp.int32(40), jnp.int32(17)))
+    at = swarm_metrics.unreached().at[0].set(3)
+    out = np.asarray(swarm_metrics.reached(at, jnp.int32(20), jnp.int32(40), jnp.int32(17)))
     np.testing.assert_array_equal(out, [3] + [17] * 9 + [-1] * 10)
-    out = np.asarray(coverage.reached(jnp.asarray(out), jnp.int32(19), jnp.int32(40), jnp.int32(30)))
+    out = np.asarray(swarm_metrics.reached(jnp.asarray(out), jnp.int32(19), jnp.int32(40), jnp.int32(30)))
     assert out[9] == 17 and out[10] == -1  # 19 cells: still below 55%
-    assert coverage.makespan_at(out, 0.5) == 17 and coverage.makespan_at(out, 0.8) == -1
+    assert swarm_metrics.makespan_at(out, 0.5) == 17 and swarm_metrics.makespan_at(out, 0.8) == -1
     with pytest.raises(ValueError, match="multiples of 0.05"):
-        coverage.level_index(0.83)
+        swarm_metrics.level_index(0.83)
 
 
 def test_one_agent_down_a_corridor_reaches_the_levels_by_hand():

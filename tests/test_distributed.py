@@ -20,8 +20,9 @@ import pytest
 import yaml
 from tiny import TINY
 
-from mars_jax import checkpoint, cli, distributed
-from mars_jax.cli import UsageError
+from mars_jax.infra import cli, distributed
+from mars_jax.infra.cli import UsageError
+from mars_jax.learn import checkpoint
 
 pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
 

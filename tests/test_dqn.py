@@ -16,7 +16,8 @@ import optax
 import pytest
 from tiny import OPTIMISED, small_config
 
-from mars_jax import dqn, networks, replay
+from mars_jax.learn import dqn, networks, replay
+from mars_jax.world import packing
 
 
 def test_double_dqn_target_by_hand():
@@ -107,7 +108,7 @@ def test_epsilon_schedule():
 def _slots(start: int, n: int) -> dict:
     ids = jnp.arange(start, start + n)
     return {
-        "obs": replay.pack(jnp.broadcast_to((ids % 3).astype(jnp.int8)[:, None, None], (n, 5, 5))),
+        "obs": packing.pack_codes(jnp.broadcast_to((ids % 3).astype(jnp.int8)[:, None, None], (n, 5, 5))),
         "action": ids.astype(jnp.int32),
         "reward": ids.astype(jnp.float32),
     }
@@ -121,7 +122,7 @@ def test_buffer_wraps_around():
     buf = replay.add(buf, _slots(8, 4))  # ids 8, 9 fill the end; 10, 11 overwrite slots 0, 1
     assert int(buf.size) == 10 and int(buf.pointer) == 2
     np.testing.assert_array_equal(buf.data["action"], [10, 11, 2, 3, 4, 5, 6, 7, 8, 9])
-    stored = replay.unpack(buf.data["obs"])
+    stored = packing.unpack_codes(buf.data["obs"])
     np.testing.assert_array_equal(stored[:, 0, 0], np.array([10, 11, 2, 3, 4, 5, 6, 7, 8, 9]) % 3)
     with pytest.raises(ValueError, match="does not fit"):
         replay.add(buf, _slots(0, 11))
@@ -130,20 +131,20 @@ def test_buffer_wraps_around():
 @pytest.mark.parametrize("window", [2, 3, 5, 45])
 def test_pack_unpack_round_trip(window):
     codes = jax.random.randint(jax.random.key(window), (7, window, window), 0, 4).astype(jnp.int8)
-    packed = replay.pack(codes)
+    packed = packing.pack_codes(codes)
     assert packed.dtype == jnp.uint8 and packed.shape == (7, -(-window * window // 4))
-    np.testing.assert_array_equal(replay.unpack(packed), codes)
+    np.testing.assert_array_equal(packing.unpack_codes(packed), codes)
     # By hand: codes 1, 2, 0, 3 in one byte are 1 + 2 * 4 + 0 * 16 + 3 * 64 = 201.
-    np.testing.assert_array_equal(replay.pack(jnp.array([[1, 2], [0, 3]], jnp.int8)), [201])
+    np.testing.assert_array_equal(packing.pack_codes(jnp.array([[1, 2], [0, 3]], jnp.int8)), [201])
 
 
 def test_mask_bits_round_trip():
     mask = jax.random.bernoulli(jax.random.key(3), 0.4, (50, 25))
-    bits = replay.pack_mask(mask)
+    bits = packing.pack_actions(mask)
     assert bits.dtype == jnp.uint32
-    np.testing.assert_array_equal(replay.unpack_mask(bits, 25), mask)
-    assert int(replay.pack_mask(jnp.array([True, False, True]))) == 5
-    assert int(replay.pack_mask(jnp.ones(25, bool))) == 2**25 - 1
+    np.testing.assert_array_equal(packing.unpack_actions(bits, 25), mask)
+    assert int(packing.pack_actions(jnp.array([True, False, True]))) == 5
+    assert int(packing.pack_actions(jnp.ones(25, bool))) == 2**25 - 1
 
 
 def test_buffer_samples_only_written_slots():
@@ -172,7 +173,7 @@ def test_cluster_network_grid_layers_as_convolution_equal_the_patches():
     """``GridConv``'s two implementations share one parameter tree and initialisation (a Dense
     over 3x3 patches: the shipped model's) and agree to float rounding, the shipped model's
     greedy actions included."""
-    from mars_jax import checkpoint
+    from mars_jax.learn import checkpoint
 
     obs = jax.random.uniform(jax.random.key(3), (64, 25, 12), minval=-1.0, maxval=1.0)
     conv, cols = (networks.ClusterQNetwork(width=16, implementation=i) for i in ("xla", "im2col"))
@@ -182,7 +183,7 @@ def test_cluster_network_grid_layers_as_convolution_equal_the_patches():
     np.testing.assert_allclose(conv.apply(params, obs), cols.apply(params, obs), rtol=1e-5, atol=1e-5)
     model = Path(__file__).resolve().parent.parent / "checkpoints" / "default"
     cfg, shipped, _ = checkpoint.load_model(model)
-    net = cfg.network()
+    net = networks.from_config(cfg)
     assert net.implementation == "xla"
     q = net.apply(shipped, obs)
     q_cols = dataclasses.replace(net, implementation="im2col").apply(shipped, obs)
@@ -360,7 +361,7 @@ def test_explore_feasible_draws_only_feasible_clusters():
 def test_short_run_learns_to_avoid_infeasible_actions():
     """Plain epsilon-greedy on 15x15 mazes: the greedy policy's infeasible-action rate in the
     training MDP falls clearly below the untrained network's."""
-    from mars_jax import policies
+    from mars_jax.envs import policies
 
     cfg = small_config(
         32, 150, buffer_size=4096, learning_starts=256, batch_size=64, grad_steps_per_iter=2,
@@ -376,7 +377,7 @@ def test_short_run_learns_to_avoid_infeasible_actions():
         start = init(key)
         end, metrics = train(key)
         rate = lambda p: policies.train_mode_infeasible_rate(
-            env, start.env_params, cfg.network(), p, jax.random.key(11), 32, 20
+            env, start.env_params, networks.from_config(cfg), p, jax.random.key(11), 32, 20
         )
         return rate(start.params), rate(end.params), metrics
 
@@ -473,8 +474,16 @@ class Lookup(nn.Module):
 
 @dataclasses.dataclass(frozen=True)
 class LookupConfig(dqn.DQNConfig):
-    def network(self) -> nn.Module:
-        return Lookup()
+    """A run whose network is ``Lookup`` (``networks.from_config`` builds it: see below)."""
+
+
+@pytest.fixture(autouse=True)
+def _lookup_networks(monkeypatch):
+    """``networks.from_config`` builds ``Lookup`` for a ``LookupConfig``, the real network otherwise."""
+    real = networks.from_config
+    monkeypatch.setattr(
+        networks, "from_config", lambda c: Lookup() if isinstance(c, LookupConfig) else real(c)
+    )
 
 
 def _lookup_batch(q_s, q_next, action, reward, discount, expert, next_expert, mask=None, next_mask=None):
@@ -486,7 +495,7 @@ def _lookup_batch(q_s, q_next, action, reward, discount, expert, next_expert, ma
         return {"features": jnp.asarray(x, jnp.float16)}
 
     b = len(action)
-    bits = lambda m: replay.pack_mask(jnp.ones((b, 25), bool) if m is None else jnp.asarray(m))  # noqa: E731
+    bits = lambda m: packing.pack_actions(jnp.ones((b, 25), bool) if m is None else jnp.asarray(m))  # noqa: E731
     return replay.Transition(
         obs=obs(q_s), action=jnp.asarray(action, jnp.int32), reward=jnp.asarray(reward, jnp.float32),
         discount=jnp.asarray(discount, jnp.float32), next_obs=obs(q_next), next_mask=bits(next_mask),

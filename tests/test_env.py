@@ -6,9 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps
-from mars_jax.env import GREEDY, ExplorationEnv, SwarmEnv
+from mars_jax.envs.base import GREEDY
+from mars_jax.envs.exploration import ExplorationEnv
+from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.testing import reference
+from mars_jax.world import maps
 
 F, W, U = maps.FREE, maps.WALL, maps.UNKNOWN
 L = 45
@@ -249,7 +251,7 @@ def test_invariants_along_greedy_rollouts(greedy_rollouts, k):
         assert (swarm[known] == truth[known]).all()
         assert ((a_maps != U) <= known[:, None]).all()  # the swarm map contains every map
         assert (a_maps[a_maps != U] == np.broadcast_to(truth[:, None], a_maps.shape)[a_maps != U]).all()
-        # The swarm metrics (mars_jax.coverage): levels are reached in order and never move once
+        # The swarm metrics (mars_jax.envs.swarm_metrics): levels are reached in order and never move once
         # set, at most at the makespan now; the agents reveal at least the known cells, one agent
         # exactly them.
         at, was = np.asarray(after.metrics.coverage_makespan), np.asarray(before.metrics.coverage_makespan)
@@ -330,7 +332,7 @@ def test_make_registered_names_and_typos():
 
 
 def test_rollout_greedy_metrics_are_consistent():
-    from mars_jax import rollout
+    from mars_jax.envs import rollout
 
     env = SwarmEnv(size=31, num_agents=2)
     params = env.default_params.replace(max_rounds=300)
@@ -383,7 +385,7 @@ def test_local_path_longer_than_four_sizes_is_walked_whole():
 
 def test_agent_starts_do_not_depend_on_k():
     """Agent i starts on the same cell of the same maze for every swarm size (fair comparisons)."""
-    from mars_jax import rollout
+    from mars_jax.envs import rollout
 
     runs = {}
     for k in (1, 2, 5):
@@ -451,7 +453,7 @@ def test_batched_step_with_a_partial_auto_reset(partial_reset, ending):
 def test_step_info_is_a_typed_record_read_like_a_dict(train_env, swarm_env):
     """``info`` is ``types.StepInfo`` (``SwarmInfo`` for a round): every field is read by name
     or as an attribute alike, an unknown name is a KeyError, ``as_dict`` holds every field."""
-    from mars_jax.types import StepInfo, SwarmInfo
+    from mars_jax.envs.types import StepInfo, SwarmInfo
 
     for (env, step), record in ((train_env, StepInfo), (swarm_env, SwarmInfo)):
         state, params = start(env, corridor_truth(), (22, 5))
@@ -475,7 +477,7 @@ def test_a_round_played_from_its_plans_equals_one_planned_in_turn(k, comm_range)
     turn, over 12 rounds of 6 envs; the state comes back without plans. With three agents a
     round-start plan is played unless a rendez-vous came first (range 10 on 31x31: often; range
     3: seldom, so most turns play their round-start plans)."""
-    from mars_jax import planners, policies
+    from mars_jax.envs import planners, policies
 
     env = SwarmEnv(size=31, num_agents=k, observation="features")
     params = env.default_params.replace(comm_range=comm_range)

@@ -16,10 +16,14 @@ import pytest
 from PIL import Image
 
 import eval as eval_cli
-from mars_jax import cli, coverage, evaluation, maps, rewards, rollout
-from mars_jax.env import SwarmEnv
+from mars_jax.envs import rewards, rollout, swarm_metrics
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.envs.types import EnvParams
+from mars_jax.evaluate import evaluation
+from mars_jax.infra import cli
+from mars_jax.learn import networks
 from mars_jax.testing import reference
-from mars_jax.types import EnvParams
+from mars_jax.world import maps
 
 ROOT = Path(__file__).resolve().parent.parent
 MODEL = ROOT / "checkpoints" / "default"
@@ -140,7 +144,7 @@ def test_corridor_metrics_equal_the_hand_count():
 
 def test_reward_readings_from_one_rollout_equal_each_readings_rollout():
     """``rewards.by_reading`` derives every reading of Eq. 1 from one rollout (they change
-    what a move earns, not the play): equal to rolling out in SPEC's and in the other extreme
+    what a move earns, not the play): equal to rolling out in the default and in the other extreme
     (own-map squares, makespan steps; the two switches act on separate terms of Eq. 1, and each
     alone is pinned by hand in test_readings.py)."""
     params = EnvParams(max_rounds=300)
@@ -193,7 +197,7 @@ def test_interrupt_keeps_the_finished_systems(tmp_path, monkeypatch, capsys):
             raise KeyboardInterrupt
         n = episodes
         metrics = {m: np.arange(n, dtype=np.float32) + len(calls) for m in evaluation.METRICS}
-        levels = np.tile(np.arange(coverage.STEPS, dtype=np.int32), (n, 1))  # the makespan at each level
+        levels = np.tile(np.arange(swarm_metrics.STEPS, dtype=np.int32), (n, 1))  # the makespan at each level
         return {**metrics, "coverage_makespan": levels, "terminated": np.ones(n, bool)}, 0.5
 
     monkeypatch.setattr(evaluation, "timed_rollout", fake)
@@ -296,7 +300,7 @@ def test_systems_evaluate_in_the_models_world():
     """Every system of the registry plays the model's mazes: a model trained on 2-wide
     corridors with loops is evaluated on 2-wide corridors with loops (the bug it catches: the
     systems' env rebuilt from the size alone, 1-wide and loop-free), observing its kind."""
-    from mars_jax import dqn
+    from mars_jax.learn import dqn
 
     cfg = dqn.DQNConfig(size=16, width=2, loop_fraction=0.3, observation="features", q_network="cluster")
     params = evaluation.eval_params(cfg, coverage=0.5)
@@ -305,7 +309,7 @@ def test_systems_evaluate_in_the_models_world():
     assert [s.name for s in registry] == [*evaluation.SYSTEMS, *evaluation.BASELINES, "MARS-2"]
     assert [s.label for s in registry[:5]] == ["greedy-1", "rl-1", "greedy-3", "MARS-3", "MARS-3-alone"]
     assert [s.model for s in registry[:5]] == ["single", "single", "single", "swarm", "single"]
-    net_params = cfg.init_params(jax.random.key(0))
+    net_params = networks.init_params(cfg, jax.random.key(0))
     for system in registry:
         env, policy = system.build(cfg, net_params, 16, {"stop": "own"})
         assert (env.cfg.width, env.cfg.thickness, env.cfg.observation) == (2, 1, "features")

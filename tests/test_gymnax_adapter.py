@@ -8,8 +8,8 @@ import pytest
 gymnax = pytest.importorskip("gymnax")
 from gymnax.wrappers.purerl import FlattenObservationWrapper, LogWrapper  # noqa: E402
 
-from mars_jax import observations  # noqa: E402
-from mars_jax.gymnax_adapter import SIX_VALUE_STEP, GymnaxExploration  # noqa: E402
+from mars_jax.adapters.gymnax import SIX_VALUE_STEP, GymnaxExploration  # noqa: E402
+from mars_jax.envs import observations  # noqa: E402
 
 
 def test_gymnax_wrappers_run_the_adapter_over_many_envs():
@@ -268,9 +268,9 @@ _STUB = {
 }
 _SIX_VALUE_CHECK = """
 import jax, jax.numpy as jnp, numpy as np
-from mars_jax import gymnax_adapter
-assert gymnax_adapter.SIX_VALUE_STEP, gymnax_adapter.GYMNAX_VERSION
-env = gymnax_adapter.GymnaxExploration(size=15)
+from mars_jax.adapters import gymnax
+assert gymnax.SIX_VALUE_STEP, gymnax.GYMNAX_VERSION
+env = gymnax.GymnaxExploration(size=15)
 params = env.default_params.replace(max_rounds=2)
 obs, state = env.reset(jax.random.key(0), params)
 a = jnp.int32(12)

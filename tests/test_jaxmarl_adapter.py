@@ -12,8 +12,8 @@ pytest.importorskip("jaxmarl")
 from jaxmarl.environments.multi_agent_env import MultiAgentEnv  # noqa: E402
 from jaxmarl.wrappers.baselines import LogWrapper  # noqa: E402
 
-from mars_jax import observations, swarm_mdp  # noqa: E402
-from mars_jax.jaxmarl_adapter import JaxMARLSwarm  # noqa: E402
+from mars_jax.adapters.jaxmarl import JaxMARLSwarm  # noqa: E402
+from mars_jax.envs import observations, swarm_mdp  # noqa: E402
 
 K = 3
 

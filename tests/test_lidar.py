@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import lidar, maps, maze
 from mars_jax.testing import reference
+from mars_jax.world import lidar, maps, maze
 
 F, W = maps.FREE, maps.WALL
 
@@ -194,7 +194,7 @@ def test_occurrence_groups_hold_every_entry_once():
 
 @pytest.mark.parametrize("stride", [1, 3])
 def test_scan_along_a_path_is_the_union_of_scans(mazes, stride):
-    from mars_jax import paths
+    from mars_jax.world import paths
 
     grid = jnp.asarray(mazes(51, count=1)[0])
     free = grid == F

@@ -6,7 +6,7 @@ from grids import cells, mask
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mars_jax import maps
+from mars_jax.world import maps
 
 U, F, W = maps.UNKNOWN, maps.FREE, maps.WALL
 

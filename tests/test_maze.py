@@ -3,8 +3,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps, maze
 from mars_jax.testing import reference
+from mars_jax.world import maps, maze
 
 
 def _components(free: np.ndarray) -> int:

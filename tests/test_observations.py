@@ -10,10 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps, observations, paths
-from mars_jax.env import ExplorationEnv, SwarmEnv
+from mars_jax.envs import observations
+from mars_jax.envs.exploration import ExplorationEnv
+from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.testing import reference
 from mars_jax.testing.walks import frontier_walks
+from mars_jax.world import maps, paths
 
 SIZE = 41
 
@@ -203,9 +205,10 @@ def test_each_kind_record_holds_together(name, visited_states):
     ``observe`` gives its ``shape`` and ``dtype`` inside its ``bounds``, its ``network_input``
     gives ``input_shape`` in float32 inside ``input_bounds``; a kind that does not need the
     plan observes without one; a CNN is refused on a kind that is not ``spatial``."""
-    from mars_jax import dqn, kinds
+    from mars_jax.envs import observation_kinds
+    from mars_jax.learn import dqn
 
-    assert tuple(observations.KIND) == kinds.KINDS
+    assert tuple(observations.KIND) == observation_kinds.KINDS
     env, _, _, states = visited_states
     kind = observations.kind(name)
     assert kind.name == name

@@ -6,8 +6,8 @@ from grids import cells
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mars_jax import maps, maze, paths
 from mars_jax.testing import reference
+from mars_jax.world import lattice, maps, maze, packing, paths
 
 SHAPE = (23, 70)  # not a multiple of 32 wide: exercises the last packed word
 BOUND = 200
@@ -28,9 +28,9 @@ def random_grids(seed, count=8, density=0.65):
 @pytest.mark.parametrize("width", [1, 31, 32, 33, 70])
 def test_pack_unpack_round_trip(width):
     mask = np.random.default_rng(width).random((3, width)) < 0.5
-    words = paths.pack(jnp.asarray(mask))
-    assert words.shape == (3, paths.num_words(width)) and words.dtype == jnp.uint32
-    np.testing.assert_array_equal(np.asarray(paths.unpack(words, width)), mask)
+    words = packing.pack_rows(jnp.asarray(mask))
+    assert words.shape == (3, packing.words_per_row(width)) and words.dtype == jnp.uint32
+    np.testing.assert_array_equal(np.asarray(packing.unpack_rows(words, width)), mask)
 
 
 def test_distances_on_a_hand_made_grid():
@@ -173,7 +173,7 @@ def partly_known_mazes(seed, size, loops, count, rng, most):
     return grids, known, known == maps.FREE
 
 
-lattice_nearest = jax.jit(jax.vmap(paths.nearest_target_lattice, in_axes=(0, 0, 0, None)), static_argnums=3)
+lattice_nearest = jax.jit(jax.vmap(lattice.nearest_target_lattice, in_axes=(0, 0, 0, None)), static_argnums=3)
 
 
 @settings(max_examples=10, deadline=None)
@@ -204,7 +204,7 @@ def test_lattice_nearest_target_equals_a_deque_bfs(seed, size, loops):
 
 local_grid = jax.jit(jax.vmap(paths.local_distances, in_axes=(0, 0, None, None)), static_argnums=(2, 3))
 local_lattice = jax.jit(
-    jax.vmap(paths.local_distances_lattice, in_axes=(0, 0, None, None)), static_argnums=(2, 3)
+    jax.vmap(lattice.local_distances_lattice, in_axes=(0, 0, None, None)), static_argnums=(2, 3)
 )
 
 
@@ -266,7 +266,7 @@ def test_trace_field_is_the_shortest_path_batched_and_single(mazes):
 def test_local_fields_are_int16_and_refuse_bounds_past_them(mazes):
     grid = jnp.asarray(mazes(15, count=1)[0] == maps.FREE)
     src = jnp.asarray(np.argwhere(np.asarray(grid))[0], jnp.int32)
-    for local in (paths.local_distances, paths.local_distances_lattice):
+    for local in (paths.local_distances, lattice.local_distances_lattice):
         field = local(grid, src, 9, 10**6)  # a bound past the box's 80 steps changes nothing
         assert field.dtype == paths.FIELD_DTYPE
         box = np.asarray(maps.crop(grid, src, 9, False))

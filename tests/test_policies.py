@@ -6,8 +6,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mars_jax import networks, policies, rollout
-from mars_jax.env import SwarmEnv
+from mars_jax.envs import policies, rollout
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.learn import networks
 
 
 def test_random_feasible_picks_only_feasible_clusters():

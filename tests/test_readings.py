@@ -8,10 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps
-from mars_jax.env import GREEDY, SwarmEnv
+from mars_jax.envs.base import GREEDY
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.envs.types import EnvConfig
 from mars_jax.testing import reference
-from mars_jax.types import EnvConfig
+from mars_jax.world import maps
 
 F, W, U = maps.FREE, maps.WALL, maps.UNKNOWN
 L = 45
@@ -118,7 +119,7 @@ def test_communication_range_boundary():
 
 def test_stop_by_swarm_or_own_map_by_hand(by_hand):
     """Coverage 16 of 43 FREE cells: the swarm map knows 34 at the start; agent 0's map 13,
-    agent 1's 21. SPEC's stop ends the maze before anyone moves; the own-map stop lets agent 0
+    agent 1's 21. the default stop ends the maze before anyone moves; the own-map stop lets agent 0
     walk (its map then knows columns 1..17) and agent 1 stay, and ends the maze after the round."""
     truth = corridor()
     own0, own1 = (int((scans(truth, [s]) == F).sum()) for s in STARTS)

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax.env import ExplorationEnv, SwarmEnv
+from mars_jax.envs.exploration import ExplorationEnv
+from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.testing import reference
 
 # The swarm rules' other readings (EnvConfig.new_squares / step_cost / stop, EnvParams.comm_range).
@@ -16,7 +17,7 @@ OTHER_READINGS = dict(new_squares="own", step_cost="makespan", stop="own")
     "size,k,loops,readings",
     [
         (101, 1, 0.0, {}),
-        (31, 5, 0.2, {"sharing": "intents"}),  # SPEC's rules; sharing changes no move, only the tables
+        (31, 5, 0.2, {"sharing": "intents"}),  # the default rules; sharing changes no move, only the tables
         (31, 3, 0.2, {**OTHER_READINGS, "comm_range": 4.0, "sharing": "radio"}),
     ],
     ids=["101-k1", "31-k5-intents", "31-k3-other-readings-radio"],
@@ -47,7 +48,7 @@ def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
             np.testing.assert_array_equal(np.asarray(state.swarm_map), ref.swarm)
             np.testing.assert_array_equal(np.asarray(rewards), np.array(ref_rewards, np.float32))
             assert (bool(terminated), bool(truncated)) == (ref_term, ref_trunc)
-            if k > 1:  # the teammate tables (mars_jax.teammates) under the case's sharing option
+            if k > 1:  # the teammate tables (mars_jax.envs.teammates) under the case's sharing option
                 np.testing.assert_array_equal(np.asarray(state.agents.mates), ref.mates, err_msg=f"t={t}")
                 np.testing.assert_array_equal(np.asarray(state.agents.mates_turn), ref.mates_turn)
             for name, values in ref.metrics.items():

@@ -20,7 +20,8 @@ import yaml
 from tiny import TINY as TINY_BASE
 
 import train as train_cli
-from mars_jax import checkpoint, cli
+from mars_jax.infra import cli
+from mars_jax.learn import checkpoint
 
 pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
 
@@ -118,8 +119,8 @@ def test_an_unfinished_save_is_ignored(straight, tmp_path):
 
 
 def _template(run_dir: Path):
-    from mars_jax import config as config_lib
-    from mars_jax import dqn
+    from mars_jax.learn import config as config_lib
+    from mars_jax.learn import dqn
 
     cfg = config_lib.build(config_lib.load_yaml(run_dir / "config.yaml"))
     return dqn.jitted_init(cfg)(jax.random.key(cfg.seed))

@@ -6,9 +6,10 @@ import jax
 import numpy as np
 from PIL import Image
 
-from mars_jax import render, rollout
-from mars_jax.env import SwarmEnv
-from mars_jax.policies import greedy_policy
+from mars_jax.envs import rollout
+from mars_jax.envs.policies import greedy_policy
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.evaluate import render
 
 
 def _state(size=21, k=2):

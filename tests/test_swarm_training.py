@@ -1,4 +1,4 @@
-"""MARS-k trained in the swarm: the swarm's training MDP (mars_jax.swarm_mdp), the
+"""MARS-k trained in the swarm: the swarm's training MDP (mars_jax.envs.swarm_mdp), the
 trainer's swarm path (dqn with num_agents >= 2), the "team" observation's teammate numbers by
 hand, and the swarm configs' bad input."""
 
@@ -9,10 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import config as config_lib
-from mars_jax import dqn, observations, planners, policies, replay, rollout, swarm_mdp, teammates
-from mars_jax.env import SwarmEnv
-from mars_jax.types import EnvParams
+from mars_jax.envs import observations, planners, policies, rollout, swarm_mdp, teammates
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.envs.types import EnvParams
+from mars_jax.learn import config as config_lib
+from mars_jax.learn import dqn
+from mars_jax.world import packing
 
 SIZE, K = 15, 3
 
@@ -152,7 +154,7 @@ def test_the_trainer_stores_one_transition_per_agent_and_round(trained_iteration
     rewards = np.asarray(out.buffer.data.reward[:n])
     # The stored rewards are the rounds' per-agent rewards (the logged mean is over actors).
     np.testing.assert_allclose(rewards.reshape(8, 6).mean(1), np.asarray(stats["reward"]), atol=1e-4)
-    masks = np.asarray(replay.unpack_mask(out.buffer.data.mask[:n], 25))
+    masks = np.asarray(packing.unpack_actions(out.buffer.data.mask[:n], 25))
     actions = np.asarray(out.buffer.data.action[:n])
     assert masks.any(-1).all() and masks[np.arange(n), actions].all()  # a decision always has a choice
     assert np.isfinite(np.asarray(stats["loss"])[5:]).all()
@@ -194,7 +196,7 @@ def test_bad_swarm_configs_name_the_problem(overrides, message):
 
 
 def test_steps_and_makespan_scores_by_hand():
-    from mars_jax import evaluation
+    from mars_jax.evaluate import evaluation
 
     greedy = {"steps": np.array([100.0, 300.0]), "makespan": np.array([40.0, 60.0])}
     mine = {

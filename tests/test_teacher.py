@@ -9,9 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import rollout, teacher
-from mars_jax.env import GREEDY, SwarmEnv
-from mars_jax.types import LocalPlan
+from mars_jax.envs import rollout
+from mars_jax.envs.base import GREEDY
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.envs.types import LocalPlan
+from mars_jax.evaluate import oracle
 
 SIZE, MAZES = 15, 6
 
@@ -38,7 +40,7 @@ def decision(world):
     env, params, states, _ = world
     states = _greedy_rounds(env, states, params, 3)
     planned = jax.vmap(env.with_plans)(states)
-    values = np.asarray(jax.jit(lambda s: teacher.action_values(env, s, params))(planned))
+    values = np.asarray(jax.jit(lambda s: oracle.action_values(env, s, params))(planned))
     return states, planned, values
 
 
@@ -63,9 +65,9 @@ def test_oracle_never_earns_less_than_greedy(world):
     improvement of greedy-1 with exact look-aheads earns at least greedy-1's reward, maze by maze."""
     env, params, states, greedy_rollout = world
     greedy = greedy_rollout(states)
-    oracle = jax.jit(lambda s: rollout.rollout(env, s, params, teacher.oracle(env, params)))(states)
-    assert np.all(np.asarray(greedy["terminated"])) and np.all(np.asarray(oracle["terminated"]))
-    g, o = np.asarray(greedy["reward"]), np.asarray(oracle["reward"])
+    taught = jax.jit(lambda s: rollout.rollout(env, s, params, oracle.oracle(env, params)))(states)
+    assert np.all(np.asarray(greedy["terminated"])) and np.all(np.asarray(taught["terminated"]))
+    g, o = np.asarray(greedy["reward"]), np.asarray(taught["reward"])
     assert np.all(o >= g), (o, g)
     assert o.sum() > g.sum()  # and it finds better choices on these mazes
 
@@ -76,9 +78,9 @@ def test_nearest_values_are_the_full_values_of_the_nearest_clusters(world, decis
     env, params, _, _ = world
     _, planned, full = decision
     m = 3
-    near = np.asarray(jax.jit(lambda s: teacher.nearest_values(env, s, params, m=m))(planned))
+    near = np.asarray(jax.jit(lambda s: oracle.nearest_values(env, s, params, m=m))(planned))
     plans = jax.tree_util.tree_map(lambda x: x[:, 0], planned.plan)
-    order = np.asarray(teacher.nearest_frontier(plans, m))
+    order = np.asarray(oracle.nearest_frontier(plans, m))
     frontier, dist = np.asarray(plans.frontier), np.asarray(plans.goal_dist)
     for i in range(MAZES):
         chosen = set(order[i].tolist())
@@ -101,7 +103,7 @@ def test_nearest_frontier_by_hand():
     dist[0, [3, 7, 12, 20]] = [9, 4, 4, 2]
     dist[1, 5] = 6
     plans = _plans(frontier, [20, 5], [False, False])._replace(goal_dist=jnp.asarray(dist))
-    np.testing.assert_array_equal(teacher.nearest_frontier(plans, 3), [[20, 7, 12], [5, 5, 5]])
+    np.testing.assert_array_equal(oracle.nearest_frontier(plans, 3), [[20, 7, 12], [5, 5, 5]])
 
 
 def _plans(frontier, greedy_action, dead_end) -> LocalPlan:
@@ -132,16 +134,16 @@ def test_choose_takes_the_best_frontier_cluster_and_greedy_on_ties():
         ]
     )
     plans = _plans(frontier, [1, 3, 4, 1], [False, False, False, True])
-    np.testing.assert_array_equal(np.asarray(teacher.choose(plans, values)), [3, 3, 1, GREEDY])
+    np.testing.assert_array_equal(np.asarray(oracle.choose(plans, values)), [3, 3, 1, GREEDY])
 
 
 def test_swarm_cost_by_hand():
     steps = jnp.array([[3, 9, 6], [4, 4, 4]], jnp.int32)
-    np.testing.assert_array_equal(teacher.swarm_cost(steps, "steps"), [18.0, 12.0])
-    np.testing.assert_array_equal(teacher.swarm_cost(steps, "makespan"), [9.0, 4.0])
-    np.testing.assert_array_equal(teacher.swarm_cost(steps, "both"), [15.0, 8.0])  # 18 / 3 + 9, 12 / 3 + 4
+    np.testing.assert_array_equal(oracle.swarm_cost(steps, "steps"), [18.0, 12.0])
+    np.testing.assert_array_equal(oracle.swarm_cost(steps, "makespan"), [9.0, 4.0])
+    np.testing.assert_array_equal(oracle.swarm_cost(steps, "both"), [15.0, 8.0])  # 18 / 3 + 9, 12 / 3 + 4
     with pytest.raises(ValueError, match="objective must be one of"):
-        teacher.swarm_cost(steps, "reward")
+        oracle.swarm_cost(steps, "reward")
 
 
 def test_swarm_candidates_put_greedy_first():
@@ -150,7 +152,7 @@ def test_swarm_candidates_put_greedy_first():
         goal_dist=jnp.array([[5, 1, 2, 9]], jnp.int32),
         greedy_action=jnp.array([2], jnp.int32),
     )
-    np.testing.assert_array_equal(teacher.swarm_candidates(plans, 2), [[GREEDY, 2, 0]])
+    np.testing.assert_array_equal(oracle.swarm_candidates(plans, 2), [[GREEDY, 2, 0]])
 
 
 def test_swarm_oracle_never_walks_more_than_greedy_k():
@@ -161,8 +163,8 @@ def test_swarm_oracle_never_walks_more_than_greedy_k():
     params = env.default_params.replace(max_rounds=200)
     states = rollout.new_mazes(env, jax.random.key(31), 3, params)
     greedy = jax.jit(lambda s: rollout.rollout(env, s, params))(states)
-    oracle = teacher.swarm_oracle(env, params, m=2, objective="steps")
-    taught = jax.jit(lambda s: rollout.rollout(env, s, params, oracle))(states)
+    teach = oracle.swarm_oracle(env, params, m=2, objective="steps")
+    taught = jax.jit(lambda s: rollout.rollout(env, s, params, teach))(states)
     assert np.asarray(taught["terminated"]).all()
     steps, base = np.asarray(taught["steps"]), np.asarray(greedy["steps"])
     assert (steps <= base).all() and (steps < base).any(), (steps, base)

@@ -1,4 +1,4 @@
-"""What teammates tell each other (mars_jax.teammates) and the coordinated baseline
+"""What teammates tell each other (mars_jax.envs.teammates) and the coordinated baseline
 (policies.coordinated), by hand."""
 
 from types import SimpleNamespace
@@ -8,9 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mars_jax import maps, policies, teammates
-from mars_jax.env import GREEDY, SwarmEnv
-from mars_jax.types import EnvConfig, LocalPlan
+from mars_jax.envs import policies, teammates
+from mars_jax.envs.base import GREEDY
+from mars_jax.envs.swarm import SwarmEnv
+from mars_jax.envs.types import EnvConfig, LocalPlan
+from mars_jax.world import maps
 
 L = 45
 
@@ -29,7 +31,7 @@ def corridor():
 def test_two_agents_tables_at_the_start(sharing, gap, told):
     """Two agents in the corridor ``gap`` cells apart (rendez-vous range 10): with ``intents``
     they tell each other where they stand when in range and not otherwise, the radio tells them
-    at any range, SPEC's ``maps`` never; each always knows itself (round 0)."""
+    at any range, the default ``maps`` never; each always knows itself (round 0)."""
     env = SwarmEnv(size=L, num_agents=2, sharing=sharing)
     starts = jnp.array([[22, 5], [22, 5 + gap]], jnp.int32)
     state = env.new_maze(jax.random.key(0), env.default_params, corridor(), starts)

@@ -18,7 +18,8 @@ import yaml
 from tiny import TINY
 
 import train as train_cli
-from mars_jax import checkpoint, cli, dqn
+from mars_jax.infra import cli
+from mars_jax.learn import checkpoint, dqn, networks
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -88,7 +89,7 @@ def test_checkpoint_round_trip_is_exact(tmp_path):
 
 def test_model_export_and_load_errors(tmp_path):
     cfg = dqn.DQNConfig(**{**TINY, "features": tuple(TINY["features"])})
-    params = cfg.init_params(jax.random.key(0))
+    params = networks.init_params(cfg, jax.random.key(0))
     path = checkpoint.export_model(tmp_path / "model", cfg, params, {"note": "x"})
     cfg2, params2, meta = checkpoint.load_model(path)
     assert cfg2 == cfg and meta["note"] == "x"
@@ -240,7 +241,7 @@ def test_model_selection_keeps_the_best_validated_parameters(tiny_config, tmp_pa
 
 
 def test_shipped_configs_and_model_load():
-    from mars_jax import config as config_lib
+    from mars_jax.learn import config as config_lib
 
     default = config_lib.build(config_lib.load_yaml(ROOT / "configs" / "default.yaml"))
     paper = config_lib.build(config_lib.load_yaml(ROOT / "configs" / "paper.yaml"))
@@ -255,10 +256,10 @@ def test_shipped_configs_and_model_load():
         w for w in meta["command"].split() if w not in display_only
     ] == "python train.py --num-envs 512".split()
     assert cfg == default
-    from mars_jax.env import ExplorationEnv
+    from mars_jax.envs.exploration import ExplorationEnv
 
     space = ExplorationEnv(cfg.env_config()).observation_space()
-    q = cfg.network().apply(params, np.zeros((2, *space.shape), space.dtype))
+    q = networks.from_config(cfg).apply(params, np.zeros((2, *space.shape), space.dtype))
     assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
 
 

@@ -15,9 +15,11 @@ import pytest
 from corridors import start_in_corridors
 from tiny import OPTIMISED, small_config
 
-from mars_jax import config as config_lib
-from mars_jax import dqn, observations, replay
+from mars_jax.envs import observations
+from mars_jax.learn import config as config_lib
+from mars_jax.learn import dqn, networks
 from mars_jax.testing import reference
+from mars_jax.world import packing
 
 N, STEPS = 8, 10
 TINY = dict(
@@ -247,8 +249,8 @@ def test_loss_uses_online_argmax_and_target_value(masked, collected):
     # Random next-state masks (each with its first action), so that masking changes the argmax.
     bits = jax.random.bits(jax.random.key(5), (16,), jnp.uint32) & jnp.uint32(2**25 - 1) | jnp.uint32(1)
     batch = batch.replace(next_mask=bits)
-    net = cfg.network()
-    online, target = (cfg.init_params(jax.random.key(k)) for k in (10, 11))
+    net = networks.from_config(cfg)
+    online, target = (networks.init_params(cfg, jax.random.key(k)) for k in (10, 11))
     loss, _ = jax.jit(dqn.make_loss(cfg))(online, target, batch, 0.0)
 
     def by_hand(argmax_params, value_params, use_mask=masked):
@@ -257,7 +259,7 @@ def test_loss_uses_online_argmax_and_target_value(masked, collected):
         nxt = expand(batch.next_obs)
         qa, qv = net.apply(argmax_params, nxt), net.apply(value_params, nxt)
         if use_mask:
-            qa = jnp.where(replay.unpack_mask(batch.next_mask, 25), qa, -jnp.inf)
+            qa = jnp.where(packing.unpack_actions(batch.next_mask, 25), qa, -jnp.inf)
         best = jnp.argmax(qa, -1)
         y = cfg.reward_scale * batch.reward + batch.discount * qv[jnp.arange(16), best]
         return float(optax.huber_loss(q[jnp.arange(16), batch.action], y).mean())

@@ -24,7 +24,7 @@ TINY = {
 def small_config(num_envs: int, iterations: int, **overrides):
     """A ``dqn.DQNConfig`` on 15x15 mazes, ``num_envs`` envs with a bank of as many mazes,
     running ``iterations`` iterations of one env step each (``overrides`` set the rest)."""
-    from mars_jax import dqn
+    from mars_jax.learn import dqn
 
     return dqn.DQNConfig(
         size=15, num_envs=num_envs, total_steps=num_envs * iterations, maze_bank=num_envs, **overrides

@@ -16,9 +16,12 @@ import yaml  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import train as train_cli  # noqa: E402
-from mars_jax import checkpoint, dqn, evaluation, policies, sharding  # noqa: E402
-from mars_jax.env import SwarmEnv  # noqa: E402
-from mars_jax.types import EnvParams  # noqa: E402
+from mars_jax.envs import policies
+from mars_jax.envs.swarm import SwarmEnv  # noqa: E402
+from mars_jax.envs.types import EnvParams  # noqa: E402
+from mars_jax.evaluate import evaluation
+from mars_jax.infra import sharding  # noqa: E402
+from mars_jax.learn import checkpoint, dqn
 
 
 def main() -> None:

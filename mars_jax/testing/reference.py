@@ -14,7 +14,7 @@ from functools import cache
 import numpy as np
 
 UNKNOWN, FREE, WALL = 0, 1, 2
-COVERAGE_STEPS = 20  # coverage levels 5%, 10%, ..., 100% (mars_jax.coverage.STEPS)
+COVERAGE_STEPS = 20  # coverage levels 5%, 10%, ..., 100% (mars_jax.envs.swarm_metrics.STEPS)
 
 
 # --------------------------------------------------------------------------- maze
@@ -57,7 +57,7 @@ def prim_tree(right: np.ndarray, down: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def render(open_r: np.ndarray, open_d: np.ndarray, size: int, width: int = 1, thickness: int = 1):
-    """Grid int8[size, size] of FREE/WALL from opened walls (same layout as mars_jax.maze)."""
+    """Grid int8[size, size] of FREE/WALL from opened walls (same layout as mars_jax.world.maze)."""
     n = open_r.shape[0]
     grid = np.full((size, size), WALL, np.int8)
     pitch = width + thickness
@@ -144,7 +144,7 @@ def lidar_reveal(grid: np.ndarray, truth: np.ndarray, pos, num_rays: int = 64, m
 
 # --------------------------------------------------------------------------- BFS
 
-_NEIGHBOURS = ((-1, 0), (0, -1), (0, 1), (1, 0))  # also the trace-back preference, as in mars_jax.paths
+_NEIGHBOURS = ((-1, 0), (0, -1), (0, 1), (1, 0))  # also the trace-back preference, as in mars_jax.world.paths
 
 
 def bfs_distances(free: np.ndarray, source, max_dist: int | None = None) -> np.ndarray:
@@ -211,7 +211,7 @@ def frontier(grid: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- environment
 #
-# The environment of mars_jax.env in plain NumPy / Python, one agent decision at a time.
+# The environment of mars_jax.envs in plain NumPy / Python, one agent decision at a time.
 
 
 def crop(grid: np.ndarray, center, size: int, fill) -> np.ndarray:
@@ -292,7 +292,7 @@ def global_path(grid: np.ndarray, pos, max_path: int):
 
 
 class ReferenceSwarm:
-    """Algorithm 1 with k agents (mars_jax.env.SwarmEnv), state as plain NumPy arrays."""
+    """Algorithm 1 with k agents (mars_jax.envs.swarm.SwarmEnv), state as plain NumPy arrays."""
 
     def __init__(
         self,
@@ -476,7 +476,7 @@ class ReferenceSwarm:
 
 
 class ReferenceExploration(ReferenceSwarm):
-    """The single-agent training MDP (mars_jax.env.ExplorationEnv, train mode), one maze."""
+    """The single-agent training MDP (mars_jax.envs.exploration.ExplorationEnv, train mode), one maze."""
 
     def __init__(self, truth, start, idle_reward=0.0, charge_relocation=False, **kwargs):
         super().__init__(truth, [start], **kwargs)
@@ -528,7 +528,7 @@ class ReferenceExploration(ReferenceSwarm):
 
 
 def cluster_features(grid: np.ndarray, pos, plan: ReferencePlan, window=45, per_side=5, bound=96, radius=10):
-    """mars_jax.observations.cluster_features, cell by cell: float64[per_side**2, 12]."""
+    """mars_jax.envs.observations.cluster_features, cell by cell: float64[per_side**2, 12]."""
     c = window // per_side
     half = window // 2
     top = (pos[0] - half, pos[1] - half)

@@ -9,8 +9,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from mars_jax.env import ExplorationEnv
-from mars_jax.types import EnvParams, EnvState
+from mars_jax.envs.exploration import ExplorationEnv
+from mars_jax.envs.types import EnvParams, EnvState
 
 
 def frontier_walks(

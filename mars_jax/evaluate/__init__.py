@@ -1,0 +1,3 @@
+"""Evaluation: the paper's comparison (``evaluation``), the privileged oracle (``oracle``),
+rendering (``render``) and plots (``plots``).
+"""

@@ -1,0 +1,241 @@
+"""The Q-networks: the paper's CNN and a cheaper cluster-aligned network.
+
+Both take the environment's observations as they are (``observation``: the kind, and the
+``path_bound`` that scales the ``"distance"`` kind) and encode them first
+(``observations.network_input``: a map's int8 cell codes become float32[B, 45, 45, 4]).
+
+- ``QNetwork`` (the paper's): two 3x3 convolutions, stride 1 then 2, ReLU, a dense head;
+  [B, 45, 45, C] -> float32[B, 25]. Widths, strides and the convolution's implementation are
+  fields; the parameters are the same pytree for either implementation.
+- ``ClusterQNetwork``: one cell of its 5x5 grid per cluster action. A map [B, 45, 45, C] is cut
+  into its 9x9 clusters (a 9x9, stride-9 layer), a feature observation [B, 25, F] is already
+  one row per cluster; then 3x3 layers on the 5x5 grid (LayerNorm, residual) and a head shared
+  by all clusters, so cluster a's Q-value is computed where cluster a is. Optionally dueling:
+  Q = V + A - mean(A). The grid layers run as XLA's convolution by default (``GridConv``;
+  the parameters are those of a Dense over 3x3 patches, the layout of earlier models).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from mars_jax.envs import observations
+
+IMPLEMENTATIONS = ("im2col", "xla")
+
+
+def patches(x: jax.Array, size: int, stride: int) -> jax.Array:
+    """float[B, H, W, C] -> float[B, H', W', size*size*C]: the VALID receptive fields, flattened
+    in (row, col, channel) order, the order of a flattened HWIO kernel."""
+    _, h, w, _ = x.shape
+    oh, ow = (h - size) // stride + 1, (w - size) // stride + 1
+    cols = [
+        x[:, i : i + stride * (oh - 1) + 1 : stride, j : j + stride * (ow - 1) + 1 : stride, :]
+        for i in range(size)
+        for j in range(size)
+    ]
+    return jnp.concatenate(cols, axis=-1)
+
+
+class Conv(nn.Module):
+    """A VALID 2D convolution with an HWIO kernel, run as im2col + matmul or as XLA's conv."""
+
+    features: int
+    kernel_size: int = 3
+    stride: int = 1
+    implementation: str = "im2col"
+    dtype: Any = jnp.float32  # computation dtype (parameters stay float32)
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        k = self.kernel_size
+        kernel = self.param(
+            "kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features), jnp.float32
+        )
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
+        if self.implementation == "im2col":
+            y = patches(x, k, self.stride) @ kernel.reshape(-1, self.features)
+        elif self.implementation == "xla":
+            y = jax.lax.conv_general_dilated(
+                x, kernel, (self.stride, self.stride), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC")
+            )
+        else:
+            raise ValueError(f"implementation must be one of {IMPLEMENTATIONS}, got {self.implementation!r}")
+        return y + bias.astype(self.dtype)
+
+
+class QNetwork(nn.Module):
+    """Conv(features[0], 3x3, strides[0]) - ReLU - Conv(features[1], 3x3, strides[1]) - ReLU -
+    [Dense(hidden) - ReLU] - Dense(num_actions). The paper: features (64, 64), strides (1, 2),
+    no hidden layer."""
+
+    num_actions: int = 25
+    features: Sequence[int] = (64, 64)
+    strides: Sequence[int] = (1, 2)
+    hidden: int = 0
+    implementation: str = "im2col"
+    dtype: Any = jnp.float32  # computation dtype; Q-values are returned as float32
+    observation: str = "map"  # the kind it reads (``"map"`` or ``"distance"``)
+    path_bound: int = 96  # the ``"distance"`` kind's scale (``EnvConfig.path_bound``)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        """Observations [B, *observations.shape(observation)] -> Q-values float32[B, num_actions]."""
+        x = observations.network_input(self.observation, obs, self.path_bound).astype(self.dtype)
+        for f, s in zip(self.features, self.strides, strict=True):
+            x = nn.relu(Conv(f, 3, s, self.implementation, self.dtype)(x))
+        x = x.reshape(x.shape[0], -1)
+        if self.hidden:
+            x = nn.relu(nn.Dense(self.hidden, dtype=self.dtype)(x))
+        return nn.Dense(self.num_actions, dtype=self.dtype)(x).astype(jnp.float32)
+
+
+_GRID_LAYOUT = ("NHWC", "HWIO", "NHWC")
+
+
+def _same_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    return jax.lax.conv_general_dilated(x, kernel, (1, 1), "SAME", dimension_numbers=_GRID_LAYOUT)
+
+
+@jax.custom_vjp
+def grid_conv(x: jax.Array, kernel: jax.Array) -> jax.Array:
+    """float32[B, S, S, C], float32[3, 3, C, F] -> float32[B, S, S, F]: XLA's SAME 3x3 convolution,
+    with a gradient of our own. XLA:CPU runs the two convolutions of its own gradient 10-20x
+    slower inside a loop body (``lax.scan``, where every training step runs) than outside one;
+    its forward convolution keeps its speed there. So the kernel's gradient is the padded
+    patches' matrix product with the output's, and the input's is a forward convolution with
+    the flipped, transposed kernel: the same numbers to float rounding (about 1e-6)."""
+    return _same_conv(x, kernel)
+
+
+def _grid_conv_forward(x: jax.Array, kernel: jax.Array):
+    return _same_conv(x, kernel), (x, kernel)
+
+
+def _grid_conv_backward(saved, dy: jax.Array):
+    x, kernel = saved
+    cols = patches(jnp.pad(x, ((0, 0), (1, 1), (1, 1), (0, 0))), 3, 1)  # [B, S, S, 9 C]
+    d_kernel = cols.reshape(-1, cols.shape[-1]).T @ dy.reshape(-1, dy.shape[-1])
+    d_x = _same_conv(dy, jnp.flip(kernel, (0, 1)).transpose(0, 1, 3, 2))
+    return d_x, d_kernel.reshape(kernel.shape)
+
+
+grid_conv.defvjp(_grid_conv_forward, _grid_conv_backward)
+
+
+class GridConv(nn.Module):
+    """A SAME 3x3 convolution on the clusters' grid [B, S, S, C] -> [B, S, S, features], with
+    the parameters of a ``Dense`` over the flattened 3x3 patches (kernel [9 C, features] in
+    (row, col, channel) order). ``"xla"`` runs XLA's convolution on the kernel reshaped to
+    HWIO (on CPU a tenth of the patches' copies: the whole forward pass 2.1x faster at 512
+    envs, 1.6x at 16; docs/benchmarks.md); ``"im2col"`` the padded patches times the kernel.
+    The two agree to float rounding (about 1e-6)."""
+
+    features: int
+    implementation: str = "xla"
+
+    @nn.compact
+    def __call__(self, h: jax.Array) -> jax.Array:
+        c = h.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (9 * c, self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        if self.implementation == "xla":
+            y = grid_conv(h, kernel.reshape(3, 3, c, self.features))
+        elif self.implementation == "im2col":
+            y = patches(jnp.pad(h, ((0, 0), (1, 1), (1, 1), (0, 0))), 3, 1) @ kernel
+        else:
+            raise ValueError(f"implementation must be one of {IMPLEMENTATIONS}, got {self.implementation!r}")
+        return y + bias
+
+
+class ClusterQNetwork(nn.Module):
+    """Per-cluster Q-values from observations of kind ``observation`` ([B, S, S] map codes,
+    [B, S, S, 2] distance bytes, [B, A, F] features).
+
+    Input layer -> ReLU -> ``layers`` x (3x3 conv on the per_side x per_side grid, LayerNorm,
+    ReLU, residual) -> per-cluster Dense(1) (the advantage, with ``dueling``; the value comes
+    from the grid's mean). Returns float32[B, per_side**2].
+    """
+
+    num_actions: int = 25
+    width: int = 64
+    layers: int = 2
+    dueling: bool = True
+    layer_norm: bool = True
+    observation: str = "features"  # the kind it reads
+    path_bound: int = 96  # the ``"distance"`` kind's scale (``EnvConfig.path_bound``)
+    implementation: str = "xla"  # the grid layers' (``GridConv``)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        per_side = int(round(self.num_actions**0.5))
+        obs = observations.network_input(self.observation, obs, self.path_bound)
+        b = obs.shape[0]
+        if obs.ndim == 4:  # a map: [B, S, S, C] -> its clusters [B, per_side, per_side, c*c*C]
+            s, ch = obs.shape[1], obs.shape[3]
+            c = s // per_side
+            x = obs.reshape(b, per_side, c, per_side, c, ch).transpose(0, 1, 3, 2, 4, 5)
+            x = x.reshape(b, per_side, per_side, c * c * ch)
+        else:  # features: [B, A, F]
+            x = obs.reshape(b, per_side, per_side, obs.shape[-1])
+        h = nn.relu(nn.Dense(self.width, name="embed")(x.astype(jnp.float32)))
+        for i in range(self.layers):
+            y = GridConv(self.width, self.implementation, name=f"grid_{i}")(h)
+            if self.layer_norm:
+                y = nn.LayerNorm(name=f"norm_{i}")(y)
+            h = h + nn.relu(y)
+        adv = nn.Dense(1, name="advantage")(h).reshape(b, self.num_actions)
+        if not self.dueling:
+            return adv
+        pooled = nn.relu(nn.Dense(self.width, name="value_hidden")(h.mean(axis=(1, 2))))
+        value = nn.Dense(1, name="value")(pooled)
+        return value + adv - adv.mean(axis=-1, keepdims=True)
+
+
+def from_config(config: Any) -> nn.Module:
+    """The Q-network of a run (a ``config.DQNConfig``; ``q_network``): ``"cnn"`` the paper's
+    (``features``, ``strides``, ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one
+    (``cluster_width``, ``cluster_layers``, ``dueling``, ``layer_norm``)."""
+    env = config.env_config()
+    reads = dict(num_actions=env.num_actions, observation=config.observation, path_bound=env.path_bound)
+    if config.q_network == "cluster":
+        return ClusterQNetwork(
+            width=config.cluster_width,
+            layers=config.cluster_layers,
+            dueling=config.dueling,
+            layer_norm=config.layer_norm,
+            **reads,
+        )
+    return QNetwork(
+        features=config.features,
+        strides=config.strides,
+        hidden=config.hidden,
+        implementation=config.conv,
+        **reads,
+    )
+
+
+def init_params(config: Any, key: jax.Array) -> Any:
+    """The run's network parameters at initialisation from ``key``, built on one observation of
+    the environment it trains in (``ExplorationEnv.observation_space``)."""
+    from mars_jax.envs.exploration import ExplorationEnv
+
+    space = ExplorationEnv(config.env_config()).observation_space()
+    return from_config(config).init(key, jnp.zeros((1, *space.shape), space.dtype))
+
+
+def trained_policy(config: Any, params: Any, env: Any) -> Any:
+    """The trained local planner of a run as a rollout policy (``policies.Policy``): its network,
+    masked as it was trained. ``env`` must observe what the network was trained on
+    (``config.observation``)."""
+    from mars_jax.envs import policies
+
+    if env.cfg.observation != config.observation:
+        raise ValueError(f"the env observes {env.cfg.observation!r}, the model {config.observation!r}")
+    return policies.q_argmax(from_config(config), params, env, config.action_mask)
