@@ -143,19 +143,20 @@ def load_library(rev: str | None, modules: dict[str, str]) -> dict:
     import sys
     import tempfile
 
-    def load() -> dict:
+    def load(root: Path | None) -> dict:
         lib = {}
         for role, path in modules.items():
-            try:
-                lib[role] = importlib.import_module(f"mars_jax.{path}")
-            except ModuleNotFoundError:
-                if rev is None or path not in FLAT_LAYOUT:
-                    raise
-                lib[role] = importlib.import_module(f"mars_jax.{FLAT_LAYOUT[path]}")
+            name = path
+            if root is not None and not (root / "mars_jax" / f"{path.replace('.', '/')}.py").exists():
+                name = FLAT_LAYOUT[path]  # a revision of the flat layout
+            module = importlib.import_module(f"mars_jax.{name}")
+            if root is not None and root not in Path(module.__file__).parents:
+                raise RuntimeError(f"{rev}'s mars_jax.{name} was loaded from {module.__file__}")
+            lib[role] = module
         return lib
 
     if rev is None:
-        return load()
+        return load(None)
     tmp = tempfile.mkdtemp(prefix="mars_jax_")
     atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # the modules stay loaded till then
     export = ["git", "-C", str(ROOT), "archive", rev, "mars_jax"]
@@ -164,7 +165,7 @@ def load_library(rev: str | None, modules: dict[str, str]) -> dict:
     ours = {k: sys.modules.pop(k) for k in list(sys.modules) if k == "mars_jax" or k.startswith("mars_jax.")}
     sys.path.insert(0, tmp)
     try:
-        lib = load()
+        lib = load(Path(tmp))
     finally:
         sys.path.remove(tmp)
         for k in [k for k in sys.modules if k == "mars_jax" or k.startswith("mars_jax.")]:

@@ -1,6 +1,7 @@
 """The benchmark scripts run end to end on tiny inputs (speed is never asserted here)."""
 
 import json
+from pathlib import Path
 
 import pytest
 from cli_checks import refuses
@@ -129,3 +130,9 @@ def test_decision_benchmark_imports_another_revision_beside_this_one():
     theirs = decision.load_library("HEAD")
     assert theirs["swarm"] is not swarm and theirs["swarm"].SwarmEnv is not swarm.SwarmEnv
     assert sys.modules["mars_jax.envs.swarm"] is swarm and theirs["swarm"].__name__ == "mars_jax.envs.swarm"
+    assert Path(swarm.__file__).parent not in Path(theirs["swarm"].__file__).parents  # the export's own
+    # f47a558, the last revision of the flat layout: its modules of the same code (FLAT_LAYOUT), from
+    # its export, not this tree's subpackages (which an editable install would otherwise lend it).
+    flat = decision.load_library("f47a558")
+    assert flat["swarm"].__name__ == "mars_jax.env" and flat["checkpoint"].__name__ == "mars_jax.checkpoint"
+    assert hasattr(flat["swarm"], "SwarmEnv") and not hasattr(flat["networks"], "from_config")
