@@ -77,6 +77,12 @@ class BaseEnv:
         elif overrides:
             cfg = dataclasses.replace(cfg, **overrides)
         self.cfg = cfg
+        # Compiled once per env and argument structure. Run op by op, each primitive of a reset
+        # compiles apart: a batched reset of 4 x 31x31 mazes with 5 agents costs 12-13 s of
+        # compiles against 2.4 s jitted (AMD EPYC, 2 cores). Inside a user's jit they inline.
+        self.new_maze = jax.jit(self.new_maze)
+        self.reset = jax.jit(self.reset)
+        self.step = jax.jit(self.step)
 
     @property
     def default_params(self) -> EnvParams:
