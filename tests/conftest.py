@@ -5,11 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-# The tests compile far more than they run: XLA's CPU backend at optimisation level 0 compiles
-# faster and every test passes unchanged (the whole suite on 2 cores, cold compilation cache:
-# 671 s, against 808 s at the default level with a partly warm cache; 2026-12-15). Set before
-# JAX loads; the subprocesses the tests start inherit it (benchmarks run by hand do not).
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# The tests compile far more than they run, so XLA's CPU backend compiles for speed of compiling:
+# optimisation level 0 and the older loop emitters instead of the fusion emitters. Compiling
+# ExplorationEnv's step on 15x15 mazes: 7.7 s at the defaults, 6.2 s at level 0, 2.9 s with
+# both (AMD EPYC, 2 cores, 2026-12-20); every test passes the same. Set before JAX loads; the
+# subprocesses the tests start inherit it (benchmarks run by hand do not).
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false")
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402

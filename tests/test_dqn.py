@@ -597,6 +597,7 @@ def test_demonstration_weight_schedule():
     np.testing.assert_allclose([w(0), w(1), w(512)], [2.0, 0.5, 0.5], rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_iteration_weighs_the_demonstrations_by_the_schedule_at_its_transitions():
     """One iteration of a config whose weight falls 3 -> 1 over 32 transitions, from the same
     state but for the transitions counted so far (0 and 32; epsilon constant, so the actions,

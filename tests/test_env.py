@@ -503,3 +503,21 @@ def test_a_round_played_from_its_plans_equals_one_planned_in_turn(k, comm_range)
         for x, y in zip(_leaves(a), _leaves(b), strict=True):
             np.testing.assert_array_equal(x, y)
     assert int(a.metrics.decisions.sum()) == 6 * 12 * k
+
+
+def test_equal_envs_share_their_compiled_functions():
+    """An env is its class and config: equal envs compare and hash alike and share compiled
+    new_maze / reset / step, so a second env of a config compiles nothing."""
+    a, b = SwarmEnv(size=15, num_agents=2), SwarmEnv(size=15, num_agents=2)
+    assert a == b and hash(a) == hash(b) and a.step is b.step and a.reset is b.reset
+    assert a != SwarmEnv(size=15, num_agents=3) and a.step is not SwarmEnv(size=15, num_agents=3).step
+    one = ExplorationEnv(size=15)
+    assert one != SwarmEnv(size=15) and one.step is not SwarmEnv(size=15).step  # the class counts
+    # The shared step is the first env's and gives what the second's own would.
+    params = b.default_params
+    obs, state = b.reset(jax.random.key(0), params)
+    out = b.step(jax.random.key(1), state, jnp.full(2, GREEDY, jnp.int32), params)
+    own = jax.jit(SwarmEnv.step, static_argnums=0)(
+        b, jax.random.key(1), state, jnp.full(2, GREEDY, jnp.int32), params
+    )
+    chex.assert_trees_all_equal(out, own)

@@ -12,6 +12,7 @@ from mars_jax.adapters.gymnax import SIX_VALUE_STEP, GymnaxExploration  # noqa: 
 from mars_jax.envs import observations  # noqa: E402
 
 
+@pytest.mark.slow
 def test_gymnax_wrappers_run_the_adapter_over_many_envs():
     base = GymnaxExploration(size=15)
     env = LogWrapper(FlattenObservationWrapper(base))

@@ -24,6 +24,7 @@ def swarm_env():
     return SwarmEnv(size=SIZE, num_agents=K, sharing="intents", observation="team", train=False)
 
 
+@pytest.mark.slow
 def test_rounds_give_k_transitions_whose_rewards_sum_to_the_swarm_reward(swarm_env):
     """Four mazes played to their end by coord-greedy-3 through ``swarm_mdp.step``: every round
     gives k rewards, and over a maze they sum to the swarm's reward, which equals the rollout's

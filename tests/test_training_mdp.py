@@ -65,8 +65,11 @@ def _replay_env(cfg, s0, actions):
 
 @pytest.fixture(
     scope="module",
-    params=[(False, False), (True, False), (True, True)],
-    ids=["paper-episodes", "charged", "charged-masked"],  # the last is the default config's path
+    params=[
+        pytest.param((False, False), id="paper-episodes", marks=pytest.mark.slow),
+        pytest.param((True, False), id="charged", marks=pytest.mark.slow),
+        pytest.param((True, True), id="charged-masked"),  # the default config's path
+    ],
 )
 def collected(request):
     charge, masked = request.param
@@ -270,6 +273,7 @@ def test_loss_uses_online_argmax_and_target_value(masked, collected):
     assert float(loss) != pytest.approx(by_hand(online, target, not masked), rel=1e-3)  # mask ignored
 
 
+@pytest.mark.slow
 def test_target_schedule_hard_and_soft():
     """The target equals online right after every multiple of target_period (tau 1), moves by
     tau (0.1) then, and is unchanged in between."""
@@ -370,6 +374,7 @@ def test_masked_feature_agent_learns_to_agree_with_greedy():
     assert 1 - last < 0.6 * (1 - base), (last, base)  # most of the own-cluster policy's misses fixed
 
 
+@pytest.mark.slow
 def test_paper_mode_trains_as_before():
     """The paper's options (map, no mask, one-step, -10, plain Double DQN) train bit for bit as
     before the options were added: actions, losses and parameters of a tiny run recorded from

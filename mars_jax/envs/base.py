@@ -68,6 +68,17 @@ def zero_metrics(k: int) -> Metrics:
     return Metrics(jnp.zeros(k, jnp.float32), zi, zi, zi, zi, zi, zi, zi, zi, swarm_metrics.unreached())
 
 
+_COMPILED: dict = {}
+
+
+def _compiled(env: BaseEnv) -> tuple:
+    """(new_maze, reset, step) of ``env`` under ``jax.jit``, made once for equal envs (the
+    first of them: equal envs behave alike), so a second ``SwarmEnv(cfg)`` compiles nothing."""
+    if env not in _COMPILED:
+        _COMPILED[env] = (jax.jit(env.new_maze), jax.jit(env.reset), jax.jit(env.step))
+    return _COMPILED[env]
+
+
 class BaseEnv:
     """Shared machinery: configuration, maze draws, observations, spaces."""
 
@@ -77,12 +88,21 @@ class BaseEnv:
         elif overrides:
             cfg = dataclasses.replace(cfg, **overrides)
         self.cfg = cfg
-        # Compiled once per env and argument structure. Run op by op, each primitive of a reset
-        # compiles apart: a batched reset of 4 x 31x31 mazes with 5 agents costs 12-13 s of
-        # compiles against 2.4 s jitted (AMD EPYC, 2 cores). Inside a user's jit they inline.
-        self.new_maze = jax.jit(self.new_maze)
-        self.reset = jax.jit(self.reset)
-        self.step = jax.jit(self.step)
+        # Compiled once per kind of env and argument structure: envs of one class and config
+        # share their compiled new_maze / reset / step (``_compiled``). Run op by op, each
+        # primitive of a reset compiles apart: a batched reset of 4 x 31x31 mazes with 5 agents
+        # costs 12-13 s of compiles against 2.4 s jitted (AMD EPYC, 2 cores). Inside a user's
+        # jit they inline.
+        self.new_maze, self.reset, self.step = _compiled(self)
+
+    # An env is what its class and config make it: equal envs behave alike, so they share
+    # compiled functions (here, ``rollout``'s) and count as one static argument of a jit. A
+    # subclass holding more than ``cfg`` overrides both.
+    def __eq__(self, other) -> bool:
+        return type(self) is type(other) and self.cfg == other.cfg
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.cfg))
 
     @property
     def default_params(self) -> EnvParams:
