@@ -130,6 +130,7 @@ def test_jaxmarl_step_auto_resets_at_the_end_of_a_maze():
     assert int(kept.round) == 1
 
 
+@pytest.mark.slow
 def test_log_wrapper_returns_are_each_agents_summed_rewards():
     env = LogWrapper(JaxMARLSwarm(size=15, num_agents=2, observation="features", coverage=0.3))
     obs, state = env.reset(jax.random.key(2))

@@ -15,6 +15,9 @@ from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.envs.types import LocalPlan
 from mars_jax.evaluate import oracle
 
+# The clairvoyant teacher plays whole mazes per candidate: every test here is slow tier.
+pytestmark = pytest.mark.slow
+
 SIZE, MAZES = 15, 6
 
 
@@ -60,7 +63,6 @@ def test_greedy_cluster_scores_what_greedy_earns(world, decision):
     assert (np.nanmax(spread, axis=1) > np.nanmin(spread, axis=1)).any()  # the choice matters
 
 
-@pytest.mark.slow
 def test_oracle_never_earns_less_than_greedy(world):
     """The rollout improvement of a deterministic env: played at every decision, the one-step
     improvement of greedy-1 with exact look-aheads earns at least greedy-1's reward, maze by maze."""
@@ -156,7 +158,6 @@ def test_swarm_candidates_put_greedy_first():
     np.testing.assert_array_equal(oracle.swarm_candidates(plans, 2), [[GREEDY, 2, 0]])
 
 
-@pytest.mark.slow
 def test_swarm_oracle_never_walks_more_than_greedy_k():
     """The one-agent-at-a-time rollout of greedy-k on the truth (objective: total steps) ends
     every maze in at most greedy-k's total steps (Bertsekas's cost improvement, deterministic

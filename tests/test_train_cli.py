@@ -65,6 +65,7 @@ def test_run_writes_everything_and_resume_continues(tiny_config, tmp_path, capsy
     chex.assert_trees_all_equal(checkpoint.load_model(straight / "model")[1], resumed)
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_is_exact(tmp_path):
     cfg = dqn.DQNConfig(**{**TINY, "features": tuple(TINY["features"])})
     run = dqn.jitted_run(cfg, 2)  # shared with the train.py runs above (same traced config)

@@ -68,7 +68,7 @@ def _replay_env(cfg, s0, actions):
     params=[
         pytest.param((False, False), id="paper-episodes", marks=pytest.mark.slow),
         pytest.param((True, False), id="charged", marks=pytest.mark.slow),
-        pytest.param((True, True), id="charged-masked"),  # the default config's path
+        pytest.param((True, True), id="charged-masked", marks=pytest.mark.slow),  # the default config's path
     ],
 )
 def collected(request):
