@@ -19,13 +19,16 @@ OTHER_READINGS = dict(new_squares="own", step_cost="makespan", stop="own")
         (101, 1, 0.0, {}),
         (31, 5, 0.2, {"sharing": "intents"}),  # the default rules; sharing changes no move, only the tables
         (31, 3, 0.2, {**OTHER_READINGS, "comm_range": 4.0, "sharing": "radio"}),
+        (31, 3, 0.0, {"world": "rooms"}),  # floor plans and caves: the general BFS, not the lattice's
+        (31, 3, 0.0, {"world": "caves"}),
     ],
-    ids=["101-k1", "31-k5-intents", "31-k3-other-readings-radio"],
+    ids=["101-k1", "31-k5-intents", "31-k3-other-readings-radio", "31-k3-rooms", "31-k3-caves"],
 )
 def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
     readings = dict(readings)
     comm_range = readings.pop("comm_range", 10.0)
-    env = SwarmEnv(size=size, num_agents=k, **readings)
+    world = readings.pop("world", "maze")
+    env = SwarmEnv(size=size, num_agents=k, world=world, **readings)
     params = env.default_params.replace(loop_fraction=loops, comm_range=comm_range)
     # Rounds played from their start's plans (``with_plans``, as ``rollout`` plays them): a plan
     # is played at its agent's turn unless a rendez-vous may have changed the agent's map.

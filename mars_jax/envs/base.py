@@ -19,7 +19,7 @@ from mars_jax.envs import (
     teammates,
 )
 from mars_jax.envs.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics
-from mars_jax.world import batching, lidar, maps, maze
+from mars_jax.world import batching, lidar, maps, maze, worlds
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
 
@@ -113,18 +113,34 @@ class BaseEnv:
     ) -> EnvParams:
         """Params whose resets draw from ``num_mazes`` pre-generated mazes (cheap auto-resets)."""
         params = params or self.default_params
-        bank = maze.generate_batch(
-            jax.random.split(key, num_mazes),
-            self.cfg.size,
-            self.cfg.width,
-            self.cfg.thickness,
+        keys = jax.random.split(key, num_mazes)
+        return params.replace(maze_bank=jax.vmap(lambda k: self.generate_world(k, params))(keys))
+
+    def generate_world(self, key: jax.Array, params: EnvParams) -> jax.Array:
+        """A new world int8[L, L] of ``cfg.world`` (``world.worlds.generate``)."""
+        c = self.cfg
+        return worlds.generate(
+            key,
+            c.world,
+            c.size,
+            c.width,
+            c.thickness,
+            c.room_depth,
+            c.room_min_side,
+            c.door_width,
+            c.cave_steps,
             params.loop_fraction,
+            params.extra_doors,
+            params.open_plan,
+            params.cave_fill,
         )
-        return params.replace(maze_bank=bank)
 
     def draw_maze(self, key: jax.Array, params: EnvParams) -> jax.Array:
+        """The next world: one of ``params.maze_bank`` where there is a bank, else a new one."""
         if params.maze_bank is None:
-            return maze.generate(key, self.cfg.size, self.cfg.width, self.cfg.thickness, params.loop_fraction)
+            if self.cfg.world == "bank":
+                raise ValueError("world 'bank' needs maps: EnvParams.maze_bank (world.bank.load)")
+            return self.generate_world(key, params)
         return params.maze_bank[jax.random.randint(key, (), 0, params.maze_bank.shape[0])]
 
     def new_maze(

@@ -12,14 +12,18 @@ from flax import struct
 
 from mars_jax.envs import observation_kinds
 from mars_jax.envs.rule_variants import COMM_RANGE, READINGS, SHARING
-from mars_jax.world import lidar, maps, maze, paths
+from mars_jax.world import lidar, maps, paths, worlds
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Static settings: anything that fixes an array shape or a loop bound (hashable).
 
-    size: side L of the maze; width / thickness: corridor width and wall thickness;
+    world: the family of worlds (``world.worlds.WORLDS``): ``"maze"`` (the paper's), ``"rooms"``
+    (floor plans), ``"caves"`` or ``"bank"`` (the user's maps in ``EnvParams.maze_bank``);
+    size: side L of the world; width / thickness: corridor width (mazes) and wall thickness
+    (mazes and rooms); room_depth / room_min_side / door_width: the floor plans' partition
+    depth, smallest room side and door width; cave_steps: the caves' smoothing steps;
     num_agents: k; window / clusters_per_side: the local map (45, 5 -> 25 actions of 9x9);
     num_rays / lidar_range: the LiDAR; scan_stride: scan every n-th cell of a path;
     search_box / path_bound: local feasibility and goals use BFS inside this box around the
@@ -47,6 +51,11 @@ class EnvConfig:
     size: int = 50
     width: int = 1
     thickness: int = 1
+    world: str = "maze"
+    room_depth: int = 4
+    room_min_side: int = 6
+    door_width: int = 2
+    cave_steps: int = 4
     num_agents: int = 1
     window: int = maps.WINDOW_SIZE
     clusters_per_side: int = maps.CLUSTERS_PER_SIDE
@@ -65,7 +74,16 @@ class EnvConfig:
     sharing: str = "maps"
 
     def __post_init__(self):
-        maze.lattice(self.size, self.width, self.thickness)  # raises ValueError naming the problem
+        worlds.check(  # raises ValueError naming the problem
+            self.world,
+            self.size,
+            self.width,
+            self.thickness,
+            self.room_depth,
+            self.room_min_side,
+            self.door_width,
+            self.cave_steps,
+        )
         checks = [
             (self.num_agents >= 1, f"num_agents must be at least 1, got {self.num_agents}"),
             (self.window % 2 == 1, f"window must be odd, got {self.window}"),
@@ -120,8 +138,9 @@ class EnvConfig:
 
     @property
     def lattice_maze(self) -> bool:
-        """Width 1 and thickness 1: the exact maze-cell search applies."""
-        return self.width == 1 and self.thickness == 1
+        """A maze of width 1 and thickness 1: the exact maze-cell search applies (other worlds
+        use the general BFS, ``paths.local_distances``)."""
+        return self.world == "maze" and self.width == 1 and self.thickness == 1
 
 
 @struct.dataclass
@@ -137,7 +156,9 @@ class EnvParams:
     move that reaches a dead end also earns the greedy global planner's walk (its new squares
     minus its steps) and does not end the local episode (it bootstraps from where the planner
     takes the agent), so that the training return equals the evaluation reward (False: the
-    paper's local episodes); loop_fraction: maze loops.
+    paper's local episodes); loop_fraction: maze loops; extra_doors / open_plan: the floor
+    plans' chances of a second door in a wall / of a wall left out; cave_fill: the caves'
+    starting share of WALL.
     """
 
     coverage: float = 0.8
@@ -147,6 +168,9 @@ class EnvParams:
     idle_reward: float = 0.0
     charge_relocation: bool = False
     loop_fraction: float = 0.0
+    extra_doors: float = 0.0
+    open_plan: float = 0.0
+    cave_fill: float = 0.45
     maze_bank: chex.Array | None = None  # int8[M, L, L]: resets draw from these (else generate)
 
     @property
