@@ -75,9 +75,33 @@ def _add_rule_flags(p: Parser) -> None:
     coord.add_argument("--coord-radius", type=float, default=10.0, help="its repulsion's radius (cells)")
 
 
+def _add_world_flags(p: Parser) -> None:
+    """--worlds, --maps and --systems: where the systems play, and which."""
+    p.add_argument(
+        "--worlds",
+        default=None,
+        help="world families, comma-separated: maze (the paper's), rooms (floor plans), caves, bank "
+        "(the --maps); several write a folder each and worlds.md (default: maze, or bank with --maps)",
+    )
+    p.add_argument(
+        "--maps",
+        default=None,
+        metavar="PATH",
+        help="your own maps for world bank: a map_server YAML (with its PGM/PNG), a PGM, PNG or .npy "
+        "occupancy grid, a folder of them, or several joined by commas; resampled to each size",
+    )
+    p.add_argument(
+        "--systems",
+        default=None,
+        help="play only these systems, comma-separated, by name or label (greedy-k or greedy-5; "
+        "greedy-1, the base of every ratio, always plays); default: all",
+    )
+
+
 def build_parser() -> Parser:
     p = Parser(prog="eval.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--sizes", default="50,100,200", help="maze sides, comma-separated (>= 15)")
+    _add_world_flags(p)
     p.add_argument("--episodes", type=int, default=32, help="mazes per size (every system sees the same)")
     p.add_argument("--agents", type=int, default=5, help="k of greedy-k and MARS-k")
     p.add_argument("--k-sweep", default="1,2,3,5,8", help="k values of MARS-k for Fig. 4c ('' for none)")
@@ -132,6 +156,7 @@ def check_args(args: argparse.Namespace) -> dict:
     from mars_jax.world import maze
 
     sizes = cli.int_list(args.sizes, "--sizes", maze.MIN_SIZE)
+    worlds = check_worlds(args, sizes)
     sweep = cli.int_list(args.k_sweep, "--k-sweep", 1) if args.k_sweep.strip() else []
     if args.episodes < 2:
         raise UsageError(f"--episodes must be at least 2 (for an interval), got {args.episodes}")
@@ -172,12 +197,62 @@ def check_args(args: argparse.Namespace) -> dict:
             where = f"devices ({devices}) times processes ({processes})"
         raise UsageError(f"--episodes ({args.episodes}) must be divisible by the number of {where}")
     return {
+        "systems": check_systems(args, sweep, oracle_horizon(args.oracle)),
         "sizes": sizes,
+        "worlds": worlds,
         "sweep": sweep,
         "out": out,
         "devices": devices,
         "oracle": oracle_horizon(args.oracle),
     }
+
+
+def check_systems(args: argparse.Namespace, sweep: list[int], oracle: int | None) -> set[str] | None:
+    """The names of ``--systems`` (with greedy-1), None for all; unknown ones are a ``UsageError``."""
+    if args.systems is None:
+        return None
+    from mars_jax.evaluate.evaluation import systems
+
+    known = systems(args.agents, not args.no_baselines, tuple(sweep), oracle)
+    by_word = {s.name: s.name for s in known} | {s.label: s.name for s in known}
+    chosen = {"greedy-1"}
+    for word in (w.strip() for w in args.systems.split(",")):
+        if word and word not in by_word:
+            close = difflib.get_close_matches(word, by_word, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise UsageError(f"--systems: no system {word!r} in this run{hint}; one of {', '.join(by_word)}")
+        if word:
+            chosen.add(by_word[word])
+    return chosen
+
+
+def check_worlds(args: argparse.Namespace, sizes: list[int]) -> list[str]:
+    """``--worlds`` as a list (checked), with ``--maps`` read at every size (a bad map file is a
+    ``UsageError`` naming it)."""
+    from mars_jax.world import bank, worlds
+
+    text = args.worlds if args.worlds is not None else ("bank" if args.maps else "maze")
+    names = [w.strip() for w in text.split(",") if w.strip()]
+    if not names:
+        raise UsageError(f"--worlds names no world: {text!r} (one or more of {', '.join(worlds.WORLDS)})")
+    for name in names:
+        if name not in worlds.WORLDS:
+            close = difflib.get_close_matches(name, worlds.WORLDS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise UsageError(f"--worlds: unknown world {name!r}{hint}; one of {', '.join(worlds.WORLDS)}")
+    if len(set(names)) < len(names):
+        raise UsageError(f"--worlds names a world twice: {text!r}")
+    if ("bank" in names) != bool(args.maps):
+        if args.maps:
+            raise UsageError("--maps are explored in world bank: add bank to --worlds")
+        raise UsageError("--worlds bank explores your own maps: pass them with --maps")
+    if args.maps:
+        try:
+            for size in sizes:
+                bank.cached_bank(args.maps, size)
+        except bank.MapError as e:
+            raise UsageError(f"--maps: {e}") from None
+    return names
 
 
 def oracle_horizon(text: str | None) -> int | None:
@@ -226,14 +301,16 @@ def plan(
     baselines: bool = True,
     oracle: int | None = None,
     coord: object = None,
+    only: set[str] | None = None,
 ) -> list[tuple[int, object]]:
     """(size, ``evaluation.System``) in the order they run: at each size the four systems, the
     single-agent policy baselines (unless ``baselines`` is False), ``oracle-1`` (with a
     look-ahead of ``oracle`` rounds; not when None), then the extra k of the sweep
-    (``evaluation.systems``)."""
+    (``evaluation.systems``); with ``only``, the systems of those names."""
     from mars_jax.evaluate.evaluation import systems
 
-    return [(size, system) for size in sizes for system in systems(k, baselines, tuple(sweep), oracle, coord)]
+    chosen = [s for s in systems(k, baselines, tuple(sweep), oracle, coord) if only is None or s.name in only]
+    return [(size, system) for size in sizes for system in chosen]
 
 
 @dataclasses.dataclass
@@ -368,12 +445,44 @@ def main(argv: list[str] | None = None) -> int:
         return distributed.finish(fail("eval.py", e), cluster)
     args.sharing = args.sharing or swarm_cfg.sharing
     try:
-        code = evaluate(args, checked, cfg, net_params, meta, (swarm_cfg, swarm_params, swarm_meta))
+        code = evaluate_worlds(args, checked, cfg, net_params, meta, (swarm_cfg, swarm_params, swarm_meta))
     except Exception as e:
         if cluster is None or not distributed.is_peer_failure(e):
             raise
         code = distributed.peer_lost("eval.py", cluster, distributed.first_line(e))
     return distributed.finish(code, cluster)
+
+
+def evaluate_worlds(
+    args: argparse.Namespace, checked: dict, cfg, net_params, meta: dict, swarm: tuple
+) -> int:
+    """``evaluate`` in each world of ``--worlds``: in ``--out`` itself for one world, else in a
+    folder per world under it and worlds.md, their tables side by side."""
+    names = checked["worlds"]
+    out: Path = checked["out"]
+    if len(names) == 1:
+        world = names[0]
+        swarm = (swarm[0].in_world(world, args.maps), *swarm[1:])
+        return evaluate(args, checked, cfg.in_world(world, args.maps), net_params, meta, swarm)
+    if distributed.is_primary() and out.exists() and args.overwrite:
+        shutil.rmtree(out)
+    tables = []
+    for world in names:
+        world_swarm = (swarm[0].in_world(world, args.maps), *swarm[1:])
+        world_checked = dict(checked, out=out / world)
+        code = evaluate(args, world_checked, cfg.in_world(world, args.maps), net_params, meta, world_swarm)
+        if code:
+            return code
+        if distributed.is_primary():
+            from mars_jax.evaluate import plots
+
+            payload = json.loads((out / world / "results.json").read_text())
+            tables.append(f"## {world}\n\n{plots.terminal_table(payload)}\n")
+    if distributed.is_primary():
+        head = f"# eval.py in {len(names)} worlds\n\nEach world's folder holds its results and figures.\n"
+        (out / "worlds.md").write_text("\n".join([head, *tables]))
+        print(f"wrote {out / 'worlds.md'}")
+    return 0
 
 
 def evaluate(
@@ -393,7 +502,7 @@ def evaluate(
         out.mkdir(parents=True, exist_ok=True)
     swarm = swarm or (cfg, net_params, meta)
     args.sharing = args.sharing or (swarm[0].sharing if swarm[0].swarm else "intents")
-    run = EvalRun(args, out, cfg, net_params, run_header(args, meta, swarm[2]), swarm=swarm[:2])
+    run = EvalRun(args, out, cfg, net_params, run_header(args, meta, swarm[2], cfg.world), swarm=swarm[:2])
     if checked["devices"] > 1:
         from mars_jax.infra import sharding
 
@@ -402,7 +511,13 @@ def evaluate(
 
     coord = Coordination(args.sharing, args.coord_weight, args.coord_radius)
     tasks = plan(
-        checked["sizes"], args.agents, checked["sweep"], not args.no_baselines, checked["oracle"], coord
+        checked["sizes"],
+        args.agents,
+        checked["sweep"],
+        not args.no_baselines,
+        checked["oracle"],
+        coord,
+        checked["systems"],
     )
     bar = tqdm(tasks, unit="system", dynamic_ncols=True, disable=args.no_progress or not primary)
     start = time.perf_counter()
@@ -426,7 +541,9 @@ def evaluate(
     return 0
 
 
-def run_header(args: argparse.Namespace, meta: dict, swarm_meta: dict | None = None) -> dict:
+def run_header(
+    args: argparse.Namespace, meta: dict, swarm_meta: dict | None = None, world: str = "maze"
+) -> dict:
     """The results payload before any system ran: the run's arguments, models, machine, readings."""
     import jax
 
@@ -442,6 +559,7 @@ def run_header(args: argparse.Namespace, meta: dict, swarm_meta: dict | None = N
         "machine": f"{machine.cpu_name()}, {os.cpu_count()} cores",
         "jax": jax.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M %Z"),
+        "world": world,
         "readings": {**readings_of(args), "comm_range": json_number(args.comm_range)},
         "results": {},
         "k_sweep": {},
@@ -464,7 +582,11 @@ def run_system(run: EvalRun, size: int, system) -> None:
 
     args = run.args
     params = evaluation.eval_params(
-        run.cfg, coverage=args.coverage, max_rounds=args.max_rounds or 40 * size, comm_range=args.comm_range
+        run.cfg,
+        size,
+        coverage=args.coverage,
+        max_rounds=args.max_rounds or 40 * size,
+        comm_range=args.comm_range,
     )
     key = jax.random.fold_in(jax.random.key(args.seed), size)
     env, policy = system.build(*run.model(system), size, readings_of(args), params)

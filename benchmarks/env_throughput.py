@@ -2,11 +2,14 @@
 
     python benchmarks/env_throughput.py                                  # the full grid
     python benchmarks/env_throughput.py --sizes 100 --num-envs 512 --agents 1
+    python benchmarks/env_throughput.py --sizes 100 --num-envs 512 --agents 1 --worlds maze,rooms,caves
 
 JAX: ``jit(vmap(SwarmEnv.play_round))`` on fresh mazes, ``--rounds`` rounds after a warm-up
 call (compilation excluded), median of repeats. Reference: ``mars_jax.testing.reference.ReferenceSwarm``
 on the first mazes of the same batch, the same rounds. Decisions are counted from the agents'
 metrics (an agent that has finished its maze stops deciding). JSON to benchmarks/results/.
+``--worlds`` times each world family (``mars_jax.world.worlds``) and reports its rate beside the
+maze's at the same size, agents and envs (``vs_maze``).
 
 ``--baseline REV`` also builds the same rounds with git revision REV's ``mars_jax`` (exported
 with ``git archive`` and imported beside this tree's in this process), on the same mazes, and
@@ -18,6 +21,7 @@ of the per-pair ratios.
 from __future__ import annotations
 
 import argparse
+import itertools
 import statistics
 import sys
 import time
@@ -41,7 +45,7 @@ from mars_jax.envs import rollout  # noqa: E402
 from mars_jax.envs.base import GREEDY  # noqa: E402
 from mars_jax.envs.swarm import SwarmEnv  # noqa: E402
 from mars_jax.infra.cli import int_list  # noqa: E402
-from mars_jax.world import maze
+from mars_jax.world import maze, worlds  # noqa: E402
 
 MODULES = {
     "base": "envs.base",
@@ -51,11 +55,11 @@ MODULES = {
 from mars_jax.testing import reference  # noqa: E402
 
 
-def round_runner(lib: dict, size: int, k: int, num_envs: int, rounds: int, seed: int):
+def round_runner(lib: dict, size: int, k: int, num_envs: int, rounds: int, seed: int, world: str = "maze"):
     """(run, states) of one library (``lib``: its ``env`` and ``rollout`` modules): ``run`` plays
     ``rounds`` greedy rounds of ``jit(vmap(SwarmEnv.play_round))`` from the fresh mazes ``states``
     (compiled and warmed up here)."""
-    env = lib["swarm"].SwarmEnv(size=size, num_agents=k)
+    env = lib["swarm"].SwarmEnv(size=size, num_agents=k, **({} if world == "maze" else {"world": world}))
     params = env.default_params
     actions = jnp.full((num_envs, k), lib["base"].GREEDY, jnp.int32)
     play = jax.vmap(env.play_round, in_axes=(0, 0, None))
@@ -72,11 +76,13 @@ def round_runner(lib: dict, size: int, k: int, num_envs: int, rounds: int, seed:
     return run, states
 
 
-def jax_rates(libs: dict, size: int, k: int, num_envs: int, rounds: int, repeats: int, seed: int) -> dict:
+def jax_rates(
+    libs: dict, size: int, k: int, num_envs: int, rounds: int, repeats: int, seed: int, world: str = "maze"
+) -> dict:
     """Each library's greedy rounds on the same fresh mazes, timed in alternation call by call:
     {name: (decisions/s from the median time, [seconds per call], states)}. The libraries
     should make the same decisions (a warning says where they do not: they do other work)."""
-    built = {name: round_runner(lib, size, k, num_envs, rounds, seed) for name, lib in libs.items()}
+    built = {name: round_runner(lib, size, k, num_envs, rounds, seed, world) for name, lib in libs.items()}
     times = {name: [] for name in built}
     decisions = {}
     for _ in range(repeats):
@@ -151,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--sizes", default="50,100,200")
     parser.add_argument("--num-envs", default="1,64,512,4096")
     parser.add_argument("--agents", default="1,5", help="greedy-k swarm sizes")
+    parser.add_argument("--worlds", default="maze", help="world families, comma-separated (maze first)")
     parser.add_argument("--rounds", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--reference-mazes", type=int, default=4)
@@ -164,12 +171,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_args(args: argparse.Namespace) -> tuple[list[int], list[int], list[int]] | None:
-    """(sizes, num_envs, agents) of ``args``; None once the first problem is printed as a usage
-    error."""
+    """(sizes, num_envs, agents) of ``args`` (and ``args.world_list``); None once the first
+    problem is printed as a usage error."""
     try:
         sizes = int_list(args.sizes, "--sizes", maze.MIN_SIZE)
         nums = int_list(args.num_envs, "--num-envs")
         ks = int_list(args.agents, "--agents")
+        args.world_list = [w.strip() for w in args.worlds.split(",") if w.strip()]
+        bad = [w for w in args.world_list if w not in worlds.WORLDS or w == "bank"]
+        if bad or not args.world_list:
+            raise ValueError(f"--worlds takes maze, rooms, caves, got {args.worlds!r}")
         if args.rounds < 1 or args.repeats < 1 or args.reference_mazes < 1:
             raise ValueError("--rounds, --repeats and --reference-mazes must be at least 1")
     except ValueError as err:
@@ -181,18 +192,21 @@ def check_args(args: argparse.Namespace) -> tuple[list[int], list[int], list[int
     return sizes, nums, ks
 
 
-def grid_row(size: int, k: int, n: int, rates: dict, ref_rate: float, baseline: str | None) -> dict:
+def grid_row(
+    size: int, k: int, n: int, rates: dict, ref_rate: float, baseline: str | None, world: str = "maze"
+) -> dict:
     """One row of the grid from ``jax_rates``'s ``rates`` and the reference's rate."""
     rate, ours, _ = rates["this"]
     row = dict(
+        world=world,
         size=size,
         agents=k,
         num_envs=n,
         jax_dps=rate,
         reference_dps=ref_rate,
-        speedup=rate / ref_rate,
+        speedup=rate / ref_rate if ref_rate else float("nan"),
     )
-    if baseline:
+    if baseline and baseline in rates:
         theirs = rates[baseline][1]
         row.update(
             baseline=baseline,
@@ -206,40 +220,51 @@ def grid_row(size: int, k: int, n: int, rates: dict, ref_rate: float, baseline: 
 def print_row(row: dict, baseline: str | None) -> None:
     """The progress line of one grid row."""
     size, k, n, rate, ref_rate = (row[c] for c in ("size", "agents", "num_envs", "jax_dps", "reference_dps"))
-    msg = f"  L={size:<4} k={k} envs={n:<5} jax {rate:10.0f} dec/s  reference {ref_rate:8.0f} dec/s"
+    msg = f"  {row['world']:<5} L={size:<4} k={k} envs={n:<5} jax {rate:10.0f} dec/s"
+    msg += f"  reference {ref_rate:8.0f} dec/s"
     extra = f"  ({row['vs_baseline']:.2f}x {baseline})" if "vs_baseline" in row else ""
-    print(f"{msg}  x{rate / ref_rate:6.1f}{extra}", flush=True)
+    extra += f"  ({row['vs_maze']:.2f}x the maze)" if "vs_maze" in row else ""
+    print(f"{msg}  x{row['speedup']:6.1f}{extra}", flush=True)
 
 
 def measure_grid(
     args: argparse.Namespace, libs: dict, info: dict, sizes: list[int], nums: list[int], ks: list[int]
 ) -> list[dict]:
-    """Every (size, agents, num_envs) row, the JSON written after each (an interrupted run keeps
-    what it measured); the reference is timed once per (size, agents), on the first batch."""
+    """Every (world, size, agents, num_envs) row, the JSON written after each (an interrupted run
+    keeps what it measured); the reference is timed once per (world, size, agents), on the first
+    batch."""
     rows = []
-    for size in sizes:
-        for k in ks:
-            ref_rate = None
-            for n in nums:
-                rates = jax_rates(libs, size, k, n, args.rounds, args.repeats, args.seed)
-                states = rates["this"][2]
-                if ref_rate is None:
-                    count = min(args.reference_mazes, n)
-                    ref_rate = reference_rate(states, k, args.rounds, count)
-                row = grid_row(size, k, n, rates, ref_rate, args.baseline)
-                rows.append(row)
-                # Written after every row: an interrupted run keeps what it measured.
-                write_json(
-                    args.out,
-                    {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows},
-                )
-                print_row(row, args.baseline)
+    for world, size, k in itertools.product(args.world_list, sizes, ks):
+        ref_rate = None
+        # a revision older than the worlds times the mazes only
+        world_libs = libs if world == "maze" else {"this": libs["this"]}
+        for n in nums:
+            rates = jax_rates(world_libs, size, k, n, args.rounds, args.repeats, args.seed, world)
+            states = rates["this"][2]
+            if ref_rate is None:
+                count = min(args.reference_mazes, n)
+                ref_rate = reference_rate(states, k, args.rounds, count)
+            row = grid_row(size, k, n, rates, ref_rate, args.baseline, world)
+            same = [
+                r
+                for r in rows
+                if r["world"] == "maze" and (r["size"], r["agents"], r["num_envs"]) == (size, k, n)
+            ]
+            if world != "maze" and same:
+                row["vs_maze"] = row["jax_dps"] / same[0]["jax_dps"] if same[0]["jax_dps"] else float("nan")
+            rows.append(row)
+            # Written after every row: an interrupted run keeps what it measured.
+            write_json(
+                args.out, {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
+            )
+            print_row(row, args.baseline)
     return rows
 
 
 def print_grid(rows: list[dict], baseline: str | None) -> None:
     """The grid as a Markdown table, after a blank line."""
     cols = [
+        ("world", "world"),
         ("size", "L"),
         ("agents", "k"),
         ("num_envs", "envs"),
@@ -247,6 +272,8 @@ def print_grid(rows: list[dict], baseline: str | None) -> None:
         ("reference_dps", "reference decisions/s"),
         ("speedup", "speed-up"),
     ]
+    if any("vs_maze" in r for r in rows):
+        cols.append(("vs_maze", "vs the maze"))
     if baseline:
         cols += [("baseline_dps", f"{baseline} decisions/s"), ("vs_baseline", f"vs {baseline}")]
     print()

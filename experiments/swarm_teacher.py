@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of ``main``."""
     p = argparse.ArgumentParser(prog="experiments/swarm_teacher.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--size", type=int, default=50)
+    p.add_argument("--world", default="maze", help="the world family: maze, rooms or caves")
     p.add_argument("--agents", type=int, default=5)
     p.add_argument("--mazes", type=int, default=16)
     p.add_argument("--m", type=int, default=4, help="nearest frontier clusters tried beside greedy's")
@@ -114,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
 
     objectives = check_args(args)
     config, net_params = load_swarm_model(args.model, "swarm_teacher.py")
+    config = config.in_world(args.world)  # the model plays in --world
     k, size = args.agents, args.size
     key = jax.random.fold_in(jax.random.key(args.seed), size)
     params = evaluation.eval_params(config, max_rounds=40 * size)

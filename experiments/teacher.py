@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of ``main``."""
     p = argparse.ArgumentParser(prog="experiments/teacher.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--size", type=int, default=50)
+    p.add_argument("--world", default="maze", help="the world family: maze, rooms or caves")
     p.add_argument("--mazes", type=int, default=8)
     p.add_argument("--horizons", default="4,16,64,full", help="look-aheads in rounds ('full': to the end)")
     p.add_argument("--model", default=str(ROOT / "checkpoints" / "default"))
@@ -122,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
 
     horizons = check_args(args)
     config, net_params, _ = checkpoint.load_model(args.model)
+    config = config.in_world(args.world)  # the model plays in --world
     env = evaluation.swarm_env(config, args.size, 1)
     params = evaluation.eval_params(config, max_rounds=40 * args.size)
     states = rollout.new_mazes(env, jax.random.key(args.seed), args.mazes, params)

@@ -351,6 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of ``main``."""
     p = argparse.ArgumentParser(prog="experiments/teacher_probe.py", description=__doc__.split("\n\n")[0])
     p.add_argument("--size", type=int, default=50)
+    p.add_argument("--world", default="maze", help="the world family: maze, rooms or caves")
     p.add_argument("--mazes", type=int, default=96, help="training mazes whose greedy states are labelled")
     p.add_argument("--every", type=int, default=6, help="rounds between labelled states of a maze")
     p.add_argument(
@@ -449,6 +450,7 @@ def main(argv: list[str] | None = None) -> int:
     from mars_jax.evaluate import evaluation
 
     config = load_checked_model(args)
+    config = config.in_world(args.world)  # the model plays in --world
     env = evaluation.swarm_env(config, args.size, 1)
     params = evaluation.eval_params(config, max_rounds=40 * args.size)
     info = machine()

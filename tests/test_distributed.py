@@ -242,7 +242,7 @@ def test_eval_in_two_processes_equals_one(tmp_path):
     per-system results equal one process's."""
     args = [
         "--sizes", "15", "--episodes", "4", "--agents", "2", "--k-sweep", "", "--no-baselines",
-        "--no-progress",
+        "--no-progress", "--systems", "MARS-k",  # and greedy-1: a rule and a network, 1 and 2 agents
     ]  # fmt: skip
     port = free_port()
     procs = [
@@ -276,7 +276,7 @@ def test_eval_in_two_processes_equals_one(tmp_path):
     a = json.loads((tmp_path / "two" / "results.json").read_text())
     b = json.loads((tmp_path / "one" / "results.json").read_text())
     assert "in 2 processes" in a["device"]
-    assert a["results"]["15"].keys() == b["results"]["15"].keys()
+    assert a["results"]["15"].keys() == b["results"]["15"].keys() == {"greedy-1", "MARS-k"}
     for name, res in b["results"]["15"].items():
         for metric, s in res["metrics"].items():
             if not metric.startswith("time"):

@@ -259,6 +259,16 @@ CASES = {
         ["--sharing", "radio"],
         "the swarm model was trained with sharing 'intents', not 'radio'",
     ),
+    "unknown system": (["--systems", "greedy-5,rl1"], "--systems: no system 'rl1' in this run (did you mean"),
+    "unknown world": (["--worlds", "maze,room"], "--worlds: unknown world 'room' (did you mean 'rooms'?)"),
+    "a world twice": (["--worlds", "maze,caves,maze"], "--worlds names a world twice"),
+    "bank without maps": (
+        ["--worlds", "bank"],
+        "--worlds bank explores your own maps: pass them with --maps",
+    ),
+    "maps outside the bank": (["--worlds", "maze", "--maps", "{file}"], "--maps are explored in world bank"),
+    "a bad map file": (["--maps", "{file}"], "--maps: map {file}: unknown kind"),
+    "a missing map": (["--maps", "{tmp}/gone.yaml"], "--maps: map {tmp}/gone.yaml: no such file or folder"),
     "output exists": (["--out", "{existing}"], "exists and is not empty; pass --overwrite"),
     "output is a file": (["--out", "{file}"], "is a file"),
 }
@@ -277,6 +287,7 @@ def test_bad_input_one_line_exit_2(case, tmp_path, capsys):
         argv += ["--out", str(tmp_path / "new")]
     assert eval_cli.main(argv) == cli.EXIT_USAGE
     err = capsys.readouterr().err.strip()
+    message = message.format(**subs)
     assert err.startswith("eval.py: error: ") and message in err and "\n" not in err, err
     assert not (tmp_path / "new").exists()
     assert (existing / "results.json").read_text() == "earlier results"
@@ -329,3 +340,34 @@ def test_systems_evaluate_in_the_models_world():
     no_loops = evaluation.eval_params(dataclasses.replace(cfg, loop_fraction=0.0), coverage=0.5)
     loopless = np.asarray(rollout.new_mazes(env, jax.random.key(1), 4, no_loops).truth)
     assert free.sum() > (loopless == maps.FREE).sum()
+
+
+@pytest.mark.slow
+def test_worlds_write_a_folder_each_and_a_table_of_all(tmp_path):
+    """--worlds caves,bank with --maps: each world's results in its folder, worlds.md with both
+    tables, the bank's worlds the user's map resampled."""
+    from mars_jax.world import bank
+
+    pixels = np.full((30, 30), 254, np.uint8)
+    pixels[:, 14] = 0
+    pixels[3:6, 14] = 254  # a door
+    (tmp_path / "m.pgm").write_bytes(b"P5\n30 30\n255\n" + pixels.tobytes())
+    (tmp_path / "m.yaml").write_text("image: m.pgm\nresolution: 0.05\nnegate: 0\n")
+    out = tmp_path / "out"
+    argv = ["--worlds", "caves,bank", "--maps", str(tmp_path / "m.yaml"), "--sizes", "15", "--episodes", "2"]
+    argv += ["--agents", "2", "--k-sweep", "", "--systems", "MARS-2", "--no-progress", "--out", str(out)]
+    assert eval_cli.main(argv) == 0
+    for world in ("caves", "bank"):
+        payload = json.loads((out / world / "results.json").read_text())
+        assert payload["complete"] and payload["world"] == world
+        assert set(payload["results"]["15"]) == {"greedy-1", "MARS-k"}  # --systems, and greedy-1
+    table = (out / "worlds.md").read_text()
+    assert "## caves" in table and "## bank" in table and table.count("| 15 | greedy-1 |") == 2
+    # the bank's worlds are the map, resampled: the one the systems explore
+    cfg = dataclasses.replace(eval_cli.load_checkpoint(str(MODEL))[0]).in_world(
+        "bank", str(tmp_path / "m.yaml")
+    )
+    env = evaluation.swarm_env(cfg, 15, 1)
+    params = evaluation.eval_params(cfg, 15)
+    truth = np.asarray(rollout.new_mazes(env, jax.random.key(0), 2, params).truth)
+    np.testing.assert_array_equal(truth[0], bank.load(tmp_path / "m.yaml", 15))

@@ -356,3 +356,34 @@ def test_information_probe_refuses_bad_input(tmp_path):
         with pytest.raises(SystemExit, match=match):
             probe.main([*argv, "--out", str(out)])
     assert not out.exists()
+
+
+def test_world_headroom_rows_ratios_and_bad_input(tmp_path):
+    from experiments import world_headroom
+
+    # per-world ratios by hand: 2/1 and 3/3 (a world where greedy scores 0 is left out)
+    stats = world_headroom.ratio_stats(np.array([2.0, 3.0, 5.0]), np.array([1.0, 3.0, 0.0]))
+    assert stats["mean"] == 1.5 and stats["ci95"] == pytest.approx(
+        1.96 * np.std([2.0, 1.0], ddof=1) / np.sqrt(2)
+    )
+    out = tmp_path / "headroom.json"
+    argv = ["--worlds", "caves", "--sizes", "15", "--episodes", "2", "--agents", "2", "--teacher-sizes", "15"]
+    argv += ["--teacher-episodes", "2", "--m", "2", "--out", str(out)]
+    assert world_headroom.main(argv) == 0
+    (table,) = json.loads(out.read_text())["tables"]
+    assert (table["world"], table["size"]) == ("caves", 15)
+    rows = {r["system"]: r for r in table["rows"]}
+    assert list(rows) == [
+        "greedy-1", "own-cluster-1", "random-1", "rl-1", "greedy-2", "coord-greedy-2", "MARS-2",
+        "greedy-1 (teachers' worlds)", "oracle-1", "greedy-2 (teachers' worlds)", "oracle-2",
+    ]  # fmt: skip
+    assert rows["greedy-1"]["reward_ratio"] == 1.0 and rows["greedy-1"]["steps"] > 0
+    # looking to the end of the true world with greedy's cluster among the candidates: never below greedy
+    assert rows["oracle-1"]["reward"] >= rows["greedy-1 (teachers' worlds)"]["reward"]
+    assert "## caves, 15x15" in out.with_suffix(".md").read_text()
+    cases = [
+        (["--worlds", "mazes"], "--worlds takes maze, rooms, caves"),
+        (["--episodes", "1"], "--episodes and --teacher-episodes must be at least 2"),
+        (["--sizes", "3"], "--sizes"),
+    ]
+    refuses(world_headroom.main, cases, tmp_path)

@@ -8,6 +8,7 @@ import pytest
 from mars_jax.envs.exploration import ExplorationEnv
 from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.testing import reference
+from mars_jax.world import bank, maps
 
 # The swarm rules' other readings (EnvConfig.new_squares / step_cost / stop, EnvParams.comm_range).
 OTHER_READINGS = dict(new_squares="own", step_cost="makespan", stop="own")
@@ -21,8 +22,10 @@ OTHER_READINGS = dict(new_squares="own", step_cost="makespan", stop="own")
         (31, 3, 0.2, {**OTHER_READINGS, "comm_range": 4.0, "sharing": "radio"}),
         (31, 3, 0.0, {"world": "rooms"}),  # floor plans and caves: the general BFS, not the lattice's
         (31, 3, 0.0, {"world": "caves"}),
+        # a map of the user's (world.bank): random specks, resampled
+        pytest.param(31, 2, 0.0, {"world": "bank"}, marks=pytest.mark.slow),
     ],
-    ids=["101-k1", "31-k5-intents", "31-k3-other-readings-radio", "31-k3-rooms", "31-k3-caves"],
+    ids=["101-k1", "31-k5-intents", "31-k3-other-readings-radio", "31-k3-rooms", "31-k3-caves", "31-k2-bank"],
 )
 def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
     readings = dict(readings)
@@ -30,6 +33,11 @@ def test_swarm_matches_reference_round_by_round(size, k, loops, readings):
     world = readings.pop("world", "maze")
     env = SwarmEnv(size=size, num_agents=k, world=world, **readings)
     params = env.default_params.replace(loop_fraction=loops, comm_range=comm_range)
+    if world == "bank":
+        specks = np.random.default_rng(7).random((62, 62)) < 0.06
+        params = params.replace(
+            maze_bank=jnp.asarray(bank.to_world(np.where(specks, maps.WALL, maps.FREE), 31))[None]
+        )
     # Rounds played from their start's plans (``with_plans``, as ``rollout`` plays them): a plan
     # is played at its agent's turn unless a rendez-vous may have changed the agent's map.
     step = jax.jit(lambda s, a, p: env.play_round(env.with_plans(s), a, p))

@@ -130,6 +130,12 @@ def _bad(tmp_path, tiny_config):
         ("too_many_devices", "--devices: devices must be between 1 and"),
         ("corrupt_checkpoint", "is unreadable"),
         ("swarm_of_one", "sharing 'intents' is a swarm's: num_agents must be at least 2, got 1"),
+        (
+            "unknown_world",
+            "world must be one of maze, rooms, caves, bank, got 'room' (did you mean 'rooms'?)",
+        ),
+        ("bank_without_maps", "world 'bank' explores the user's maps: set maps"),
+        ("missing_map", "gone.yaml: no such file or folder"),
     ],
 )
 def test_bad_input_one_line_exit_2(case, message, tmp_path, tiny_config, capsys):
@@ -149,6 +155,9 @@ def test_bad_input_one_line_exit_2(case, message, tmp_path, tiny_config, capsys)
         "resume_nothing": ["--config", tiny_config, "--run-dir", tmp_path / "empty", "--resume"],
         "too_many_devices": [*run, "--devices", 64],
         "corrupt_checkpoint": ["--run-dir", _corrupt_run(tmp_path, tiny_config), "--resume"],
+        "unknown_world": [*run, "world=room"],
+        "bank_without_maps": [*run, "world=bank"],
+        "missing_map": [*run, "world=bank", f"maps={tmp_path / 'gone.yaml'}"],
         "swarm_of_one": [
             "--config",
             ROOT / "configs" / "swarm.yaml",
@@ -298,3 +307,27 @@ def test_ctrl_c_before_the_loop_is_one_line(monkeypatch, capsys, tiny_config, tm
     assert run_main("--config", tiny_config, "--run-dir", tmp_path / "run") == cli.EXIT_INTERRUPTED
     err = capsys.readouterr().err
     assert "stopped by Ctrl-C" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_train_in_another_world(tiny_config, tmp_path):
+    """``train.py world=rooms room_depth=2`` trains on floor plans: the run's config and the
+    saved model's say so (the model's env draws floor plans; the user's maps, world=bank, take
+    the same path with their maps as the bank: tests/test_worlds.py)."""
+    run_dir = tmp_path / "rooms"
+    argv = [
+        "--config",
+        tiny_config,
+        "--run-dir",
+        run_dir,
+        "--eval-episodes",
+        0,
+        "world=rooms",
+        "room_depth=2",
+    ]
+    assert run_main(*argv) == 0
+    cfg, _, meta = checkpoint.load_model(run_dir / "model")
+    assert yaml.safe_load((run_dir / "config.yaml").read_text())["world"] == "rooms"
+    assert (cfg.world, cfg.room_depth) == ("rooms", 2) and meta["env_steps"] == 24
+    env = dqn.make_env(cfg)
+    assert env.cfg.world == "rooms" and not env.cfg.lattice_maze

@@ -168,3 +168,63 @@ def test_envs_play_on_every_world(world):
     one = ExplorationEnv(size=31, world=world)
     obs, state = one.reset(jax.random.key(2))
     assert obs.shape == one.observation_shape and bool(state.plan.feasible.any())
+
+
+def test_registry_names_every_generated_world():
+    import mars_jax
+
+    for world in ("maze", "rooms", "caves"):
+        env = mars_jax.make(f"Exploration-{world}-100-v0")
+        assert (env.cfg.world, env.cfg.size, env.cfg.num_agents, env.cfg.train) == (world, 100, 1, True)
+        swarm = mars_jax.make(f"Swarm-{world}-50-k5-v0", door_width=3)
+        assert (swarm.cfg.world, swarm.cfg.num_agents, swarm.cfg.door_width) == (world, 5, 3)
+    assert mars_jax.make("Exploration-50-v0") == mars_jax.make("Exploration-maze-50-v0")
+    with pytest.raises(ValueError, match="did you mean 'Exploration-rooms-50-v0'"):
+        mars_jax.make("Exploration-room-50-v0")
+
+
+def test_config_keys_reach_the_env_and_its_params(tmp_path):
+    from mars_jax.learn.config import DQNConfig, check_config
+
+    cfg = DQNConfig(world="rooms", room_depth=3, door_width=3, extra_doors=0.5, open_plan=0.25)
+    env_cfg, params = cfg.env_config(), cfg.env_params()
+    assert (env_cfg.world, env_cfg.room_depth, env_cfg.door_width) == ("rooms", 3, 3)
+    assert (params.extra_doors, params.open_plan, params.maze_bank) == (0.5, 0.25, None)
+    assert cfg.in_world("caves").env_config().world == "caves"
+    np.save(tmp_path / "m.npy", np.zeros((30, 30), bool))
+    banked = DQNConfig(world="bank", maps=str(tmp_path / "m.npy"))
+    check_config(banked)
+    assert banked.env_params().maze_bank.shape == (1, 50, 50)
+    for bad, message in [
+        (dict(world="bank"), "world 'bank' explores the user's maps"),
+        (dict(maps=str(tmp_path / "m.npy")), "read by world 'bank' only"),
+        (dict(world="bank", maps=str(tmp_path / "gone.npy")), "no such file or folder"),
+        (dict(world="room"), "did you mean 'rooms'"),
+        (dict(world="rooms", open_plan=2.0), r"open_plan must be a number in \[0.0, 1.0\]"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            check_config(DQNConfig(**bad))
+
+
+@pytest.mark.slow
+def test_adapters_and_renders_on_floor_plans(tmp_path, world="rooms"):
+    from PIL import Image
+
+    from mars_jax.adapters.gymnax import GymnaxExploration
+    from mars_jax.adapters.jaxmarl import JaxMARLSwarm
+    from mars_jax.evaluate import render
+
+    gym = GymnaxExploration(size=31, world=world)
+    obs, state = gym.reset(jax.random.key(0), gym.default_params)
+    obs, state, reward, done, info = gym.step(jax.random.key(1), state, GREEDY, gym.default_params)
+    assert obs.shape == gym.observation_space(gym.default_params).shape and np.isfinite(float(reward))
+    marl = JaxMARLSwarm(size=31, num_agents=2, world=world)
+    obs, state = marl.reset(jax.random.key(2))
+    actions = {a: jnp.int32(GREEDY) for a in marl.agents}
+    obs, state, rewards, dones, info = marl.step(jax.random.key(3), state, actions)
+    assert set(rewards) == set(marl.agents)
+    env = SwarmEnv(size=31, num_agents=2, world=world)
+    _, s = env.reset(jax.random.key(4))
+    assert_one_region(np.asarray(s.truth))
+    path = render.state_png(s, tmp_path / "s.png", cell_px=2)
+    assert Image.open(path).format == "PNG"

@@ -111,8 +111,13 @@ class BaseEnv:
     def params_with_maze_bank(
         self, key: jax.Array, num_mazes: int, params: EnvParams | None = None
     ) -> EnvParams:
-        """Params whose resets draw from ``num_mazes`` pre-generated mazes (cheap auto-resets)."""
+        """Params whose resets draw from ``num_mazes`` pre-generated mazes (cheap auto-resets).
+        World "bank" keeps the user's maps that ``params.maze_bank`` holds."""
         params = params or self.default_params
+        if self.cfg.world == "bank":
+            if params.maze_bank is None:
+                raise ValueError("world 'bank' needs maps: EnvParams.maze_bank (world.bank.load_bank)")
+            return params
         keys = jax.random.split(key, num_mazes)
         return params.replace(maze_bank=jax.vmap(lambda k: self.generate_world(k, params))(keys))
 
@@ -139,7 +144,7 @@ class BaseEnv:
         """The next world: one of ``params.maze_bank`` where there is a bank, else a new one."""
         if params.maze_bank is None:
             if self.cfg.world == "bank":
-                raise ValueError("world 'bank' needs maps: EnvParams.maze_bank (world.bank.load)")
+                raise ValueError("world 'bank' needs maps: EnvParams.maze_bank (world.bank.load_bank)")
             return self.generate_world(key, params)
         return params.maze_bank[jax.random.randint(key, (), 0, params.maze_bank.shape[0])]
 

@@ -1,7 +1,10 @@
 """``mars_jax.make(name, **overrides)``: environments by name.
 
 Names: ``Exploration-{size}-v0`` (the single-agent training MDP), ``Swarm-{size}-k{k}-v0``
-(Algorithm 1 with k agents) for sizes 50, 100, 200 and k in 1, 2, 3, 5, 8; any other
+(Algorithm 1 with k agents) for sizes 50, 100, 200 and k in 1, 2, 3, 5, 8, in the paper's
+mazes; ``Exploration-{world}-{size}-v0`` and ``Swarm-{world}-{size}-k{k}-v0`` in the generated
+worlds ``maze``, ``rooms`` (floor plans) and ``caves`` (a bank of the user's maps is
+``world="bank"`` with ``EnvParams.maze_bank``, ``world.bank.load_bank``); any other
 ``EnvConfig`` field can be overridden (``make("Swarm-100-k5-v0", comm_range=...)`` is a params
 field: pass those to ``env.default_params.replace``).
 """
@@ -14,11 +17,20 @@ from mars_jax.envs.exploration import ExplorationEnv
 from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.envs.types import EnvConfig
 
+GENERATED_WORLDS = ("maze", "rooms", "caves")
 REGISTRY: dict[str, tuple[type, dict]] = {}
 for _size in (50, 100, 200):
-    REGISTRY[f"Exploration-{_size}-v0"] = (ExplorationEnv, dict(size=_size, num_agents=1, train=True))
-    for _k in (1, 2, 3, 5, 8):
-        REGISTRY[f"Swarm-{_size}-k{_k}-v0"] = (SwarmEnv, dict(size=_size, num_agents=_k, train=False))
+    for _world in ("", *GENERATED_WORLDS):
+        _name, _w = (f"{_world}-", dict(world=_world)) if _world else ("", {})
+        REGISTRY[f"Exploration-{_name}{_size}-v0"] = (
+            ExplorationEnv,
+            dict(size=_size, num_agents=1, train=True, **_w),
+        )
+        for _k in (1, 2, 3, 5, 8):
+            REGISTRY[f"Swarm-{_name}{_size}-k{_k}-v0"] = (
+                SwarmEnv,
+                dict(size=_size, num_agents=_k, train=False, **_w),
+            )
 
 
 def make(name: str, **overrides):

@@ -48,10 +48,11 @@ def swarm_env(config: Any, size: int, k: int, readings: dict[str, str] | None = 
     return SwarmEnv(config.env_config(train=False, num_agents=k, size=size, **(readings or {})))
 
 
-def eval_params(config: Any, **overrides) -> EnvParams:
-    """``EnvParams`` of an evaluation in the model's world: its mazes' ``loop_fraction``, and
-    ``overrides`` (coverage, round limit, rendez-vous range)."""
-    return EnvParams(loop_fraction=config.loop_fraction, **overrides)
+def eval_params(config: Any, size: int | None = None, **overrides) -> EnvParams:
+    """``EnvParams`` of an evaluation in the config's world at ``size`` (default: the config's):
+    its generators' shares (``loop_fraction``, ...) or, for world "bank", its maps
+    (``DQNConfig.world_params``), and ``overrides`` (coverage, round limit, rendez-vous range)."""
+    return EnvParams(**config.world_params(size), **overrides)
 
 
 def untrained_params(config: Any) -> Any:

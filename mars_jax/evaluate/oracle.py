@@ -141,12 +141,16 @@ def choose(plans: LocalPlan, values: jax.Array) -> jax.Array:
     return jnp.where(plans.dead_end, GREEDY, jnp.where(ties, mine, best)).astype(jnp.int32)
 
 
-def oracle(env: SwarmEnv, params: EnvParams, horizon: int = FULL):
+def oracle(env: SwarmEnv, params: EnvParams, horizon: int = FULL, m: int | None = None):
     """The teacher as a batched policy for ``rollout.rollout``: ``policy(obs [n, 1, ...],
-    states [n]) -> int32[n, 1]``, the states carrying their round's plans."""
+    states [n]) -> int32[n, 1]``, the states carrying their round's plans. With ``m``, it scores
+    only the ``m`` nearest frontier clusters (``nearest_values``: about A / m times cheaper)."""
 
     def policy(obs: jax.Array, states: EnvState) -> jax.Array:
-        values = action_values(env, states, params, horizon)
+        if m is None:
+            values = action_values(env, states, params, horizon)
+        else:
+            values = nearest_values(env, states, params, horizon, m)
         plans = jax.tree_util.tree_map(lambda x: x[:, 0], states.plan)
         return choose(plans, values)[:, None]
 

@@ -13,17 +13,39 @@ import difflib
 from pathlib import Path
 from typing import Any
 
+import jax.numpy as jnp
 import yaml
 
 from mars_jax.envs import observations
 from mars_jax.envs.types import EnvConfig, EnvParams
 from mars_jax.infra.cli import UsageError
 from mars_jax.learn import networks
+from mars_jax.world import bank
 from mars_jax.world.maze import MIN_SIZE
 
 # The run's keys that are EnvConfig and EnvParams fields (``DQNConfig.env_config`` / ``env_params``).
-ENV_CONFIG_KEYS = ("size", "width", "thickness", "observation", "sharing")
-ENV_PARAMS_KEYS = ("coverage", "max_rounds", "loop_fraction", "idle_reward", "charge_relocation")
+ENV_CONFIG_KEYS = (
+    "size",
+    "width",
+    "thickness",
+    "observation",
+    "sharing",
+    "world",
+    "room_depth",
+    "room_min_side",
+    "door_width",
+    "cave_steps",
+)
+ENV_PARAMS_KEYS = (
+    "coverage",
+    "max_rounds",
+    "loop_fraction",
+    "idle_reward",
+    "charge_relocation",
+    "extra_doors",
+    "open_plan",
+    "cave_fill",
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,6 +58,17 @@ class DQNConfig:
 
     # --- environment: EnvConfig's and EnvParams' fields (ENV_CONFIG_KEYS, ENV_PARAMS_KEYS), with
     # their defaults except the training MDP's round limit, shorter than EnvParams' 2000.
+    # The family of worlds: "maze" (the paper's), "rooms" (floor plans), "caves", or "bank"
+    # (the user's maps from ``maps``: a map file, a folder of them, or several joined by commas).
+    world: str = EnvConfig.world
+    maps: str = ""
+    room_depth: int = EnvConfig.room_depth  # floor plans: partition depth (at most 2**depth rooms)
+    room_min_side: int = EnvConfig.room_min_side  # no room is split below this side
+    door_width: int = EnvConfig.door_width
+    extra_doors: float = EnvParams.extra_doors  # chance of a second door in a wall
+    open_plan: float = EnvParams.open_plan  # chance that a wall is left out
+    cave_steps: int = EnvConfig.cave_steps  # caves: the automaton's smoothing steps
+    cave_fill: float = EnvParams.cave_fill  # caves: WALL share of the starting noise
     size: int = EnvConfig.size
     width: int = EnvConfig.width
     thickness: int = EnvConfig.thickness
@@ -157,8 +190,24 @@ class DQNConfig:
 
     def env_params(self, params: EnvParams | None = None) -> EnvParams:
         """``params`` (default ``EnvParams()``) with this run's ``ENV_PARAMS_KEYS`` (coverage,
-        round limit, loops, idle and relocation rewards)."""
-        return (params or EnvParams()).replace(**{k: getattr(self, k) for k in ENV_PARAMS_KEYS})
+        round limit, the worlds' shares, idle and relocation rewards) and, for world "bank",
+        the user's maps (``world_params``)."""
+        params = (params or EnvParams()).replace(**{k: getattr(self, k) for k in ENV_PARAMS_KEYS})
+        return params.replace(**self.world_params())
+
+    def in_world(self, world: str, maps: str | None = None) -> DQNConfig:
+        """This config (a model's network and rules) playing in ``world`` (``maps``: the user's
+        maps of world "bank", ignored by the others)."""
+        return dataclasses.replace(self, world=world, maps=(maps or "") if world == "bank" else "")
+
+    def world_params(self, size: int | None = None) -> dict[str, Any]:
+        """The ``EnvParams`` fields that draw this config's worlds at ``size`` (default: its
+        own): the generators' shares and, for world "bank", ``maze_bank`` (``maps`` loaded
+        once per process, ``world.bank.load_bank``)."""
+        fields = {k: getattr(self, k) for k in ("loop_fraction", "extra_doors", "open_plan", "cave_fill")}
+        if self.world == "bank":
+            fields["maze_bank"] = jnp.asarray(bank.cached_bank(self.maps, size or self.size))
+        return fields
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -199,6 +248,9 @@ def _check_numbers(c: DQNConfig) -> None:
         raise ValueError(f"size must be an integer >= {MIN_SIZE}, got {c.size!r}")
     ranges = {
         "loop_fraction": (0.0, 1.0),
+        "extra_doors": (0.0, 1.0),
+        "open_plan": (0.0, 1.0),
+        "cave_fill": (0.0, 1.0),
         "coverage": (0.0, 1.0),
         "gamma": (0.0, 1.0),
         "tau": (0.0, 1.0),
@@ -224,6 +276,12 @@ def _check_numbers(c: DQNConfig) -> None:
 
 def _check_choices(c: DQNConfig) -> None:
     """The named choices, the network's shape and what only a swarm may use."""
+    if (c.world == "bank") != bool(c.maps):
+        if c.maps:
+            raise ValueError(f"maps {c.maps!r} are read by world 'bank' only, got world {c.world!r}")
+        raise ValueError("world 'bank' explores the user's maps: set maps to a map file or folder")
+    if c.world == "bank":
+        bank.cached_bank(c.maps, c.size)  # a bad map file: a MapError (ValueError) naming it
     if c.num_envs > c.buffer_size:
         raise ValueError(f"buffer_size ({c.buffer_size}) must hold one batch of num_envs ({c.num_envs})")
     if len(c.features) != len(c.strides) or not c.features:
@@ -320,7 +378,10 @@ def check_keys(values: dict[str, Any], where: str) -> dict[str, Any]:
     for name, value in values.items():
         if name not in FIELDS:
             raise ConfigError(f"unknown config key '{name}' in {where}{suggest(str(name), FIELDS)}")
-        out[name] = _convert(name, _parse_scalar(value) if isinstance(value, str) else value)
+        text_field = isinstance(FIELDS[name].default, str)  # a string stays one ("", paths)
+        out[name] = _convert(
+            name, _parse_scalar(value) if isinstance(value, str) and not text_field else value
+        )
     return out
 
 

@@ -9,7 +9,7 @@ world of any of them: ``generate(key, world, size, ...)`` -> int8[size, size] of
 - ``"caves"``: a cellular automaton (``caves.generate``): ``cave_fill`` WALL at the start,
   ``cave_steps`` smoothing steps, the largest connected FREE region kept.
 - ``"bank"``: maps given by the user (``EnvParams.maze_bank``, loaded from files with
-  ``world.bank``): nothing is generated.
+  ``world.bank.load_bank``): nothing is generated.
 
 In every world each FREE cell is reachable from every other, and the same key gives the same
 world. Static settings (``size`` and the integer ones) fix shapes; the shares may be traced.
@@ -76,5 +76,5 @@ def generate(
     if world == "caves":
         return caves.generate(key, size, cave_fill, cave_steps)
     raise ValueError(
-        "world 'bank' generates nothing: its maps come from EnvParams.maze_bank (world.bank.load)"
+        "world 'bank' generates nothing: its maps come from EnvParams.maze_bank (world.bank.load_bank)"
     )
