@@ -108,12 +108,12 @@ def reference_rate(states, k: int, rounds: int, count: int) -> float:
     return total_decisions / total_time
 
 
-def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
-    """Where a greedy-1 round's time goes: each part of a decision timed alone, batched."""
+def profile_step(size: int, num_envs: int, warm_rounds: int = 20, world: str = "maze") -> list[dict]:
+    """Where a greedy-1 round's time goes in ``world``: each part of a decision timed alone, batched."""
     from benchmarks.common import time_jax
     from mars_jax.envs import planners, walking
 
-    env = SwarmEnv(size=size, num_agents=1)
+    env = SwarmEnv(size=size, num_agents=1, world=world)
     cfg, params = env.cfg, env.default_params
     play = jax.jit(jax.vmap(env.play_round, in_axes=(0, None, None)))
     greedy = jnp.array([GREEDY])
@@ -138,10 +138,14 @@ def profile_step(size: int, num_envs: int, warm_rounds: int = 20) -> list[dict]:
             lambda: walk_fn(states.truth, grid, scanned, states.swarm_map, path, steps),
         ),
     ]
-    rows = [dict(part=name, size=size, num_envs=num_envs, ms=time_jax(fn) * 1e3) for name, fn in parts]
+    rows = [
+        dict(part=name, world=world, size=size, num_envs=num_envs, ms=time_jax(fn) * 1e3)
+        for name, fn in parts
+    ]
     rows.append(
         dict(
             part="local move steps: mean / max",
+            world=world,
             size=size,
             num_envs=num_envs,
             ms=None,
@@ -295,9 +299,14 @@ def main(argv=None) -> int:
     print_grid(rows, args.baseline)
     payload = {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
     if args.profile:
-        payload["profile"] = profile_step(args.profile_size, args.profile_envs)
+        payload["profile"] = [
+            row
+            for world in args.world_list
+            for row in profile_step(args.profile_size, args.profile_envs, world=world)
+        ]
         print(f"\nwhere a greedy-1 round goes (L={args.profile_size}, {args.profile_envs} envs):")
-        print(markdown_table(payload["profile"], [("part", "part"), ("ms", "ms per batch"), ("note", "")]))
+        cols = [("world", "world"), ("part", "part"), ("ms", "ms per batch"), ("note", "")]
+        print(markdown_table(payload["profile"], cols))
     path = write_json(args.out, payload)
     print(f"\nwrote {path}")
     return 0
