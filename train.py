@@ -184,6 +184,10 @@ def check_finite(metrics: dict, first_iteration: int) -> None:
 
 
 # The learning curve's panels: (key of metrics.jsonl, title[, a key drawn dotted beside it]).
+# What a run's worlds are called in its report lines.
+WORLD_NAMES = {"maze": "mazes", "rooms": "floor plans", "caves": "caves", "bank": "maps"}
+
+
 CURVE_PANELS = [
     ("maze_return", "return per maze (Eq. 1, with global moves)"),
     ("infeasible", "infeasible (solid) and idle (dotted) action rate", "idle"),
@@ -479,9 +483,10 @@ def final_report(cfg, params, run_dir: Path | None, episodes: int) -> None:
             return
         (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
         k, rows = cfg.num_agents, report["systems"]
+        where = f"unseen {cfg.size}x{cfg.size} {WORLD_NAMES[cfg.world]} ({episodes})"
         for name in (f"MARS-{k}", f"coord-greedy-{k}"):
             print(
-                f"unseen {cfg.size}x{cfg.size} mazes ({episodes}): {name} / greedy-{k} steps "
+                f"{where}: {name} / greedy-{k} steps "
                 f"{rows[name]['steps_vs_greedy']:.3f}, makespan {rows[name]['makespan_vs_greedy']:.3f}"
             )
         return
@@ -493,8 +498,9 @@ def final_report(cfg, params, run_dir: Path | None, episodes: int) -> None:
         return
     (run_dir / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
     print(
-        f"unseen {cfg.size}x{cfg.size} mazes ({episodes}): rl-1 / greedy-1 reward "
+        f"unseen {cfg.size}x{cfg.size} {WORLD_NAMES[cfg.world]} ({episodes}): rl-1 / greedy-1 reward "
         f"{report['rl/greedy reward']:.3f}, "
+        f"own-cluster-1 / greedy-1 {report['own-cluster-1/greedy reward']:.3f}, "
         f"random-feasible-1 / greedy-1 {report['random/greedy reward']:.3f}, "
         f"train-mode infeasible rate {report['train-mode infeasible rate']:.3f}"
     )

@@ -142,6 +142,7 @@ def test_corridor_metrics_equal_the_hand_count():
     assert m["reward"] == (known != maps.UNKNOWN).sum() - (start != maps.UNKNOWN).sum() - 4
 
 
+@pytest.mark.slow
 def test_reward_readings_from_one_rollout_equal_each_readings_rollout():
     """``rewards.by_reading`` derives every reading of Eq. 1 from one rollout (they change
     what a move earns, not the play): equal to rolling out in the default and in the other extreme

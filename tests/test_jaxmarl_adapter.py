@@ -43,6 +43,7 @@ def _actions(env, key, avail):
     }
 
 
+@pytest.mark.slow
 def test_agents_spaces_and_observations(env, compiled):
     assert isinstance(env, MultiAgentEnv)
     assert env.agents == ["agent_0", "agent_1", "agent_2"] and env.num_agents == K
@@ -62,6 +63,7 @@ def test_agents_spaces_and_observations(env, compiled):
     )
 
 
+@pytest.mark.slow
 def test_same_observations_rewards_and_dones_as_the_swarm_env(env, compiled):
     """Round by round, the adapter is SwarmEnv: reset from the same key, play_round with the same
     actions, the network input of its observations."""
@@ -92,6 +94,7 @@ def test_same_observations_rewards_and_dones_as_the_swarm_env(env, compiled):
             break
 
 
+@pytest.mark.slow
 def test_available_actions_are_the_frontier_and_never_empty(env, compiled):
     obs, state = compiled["reset"](jax.random.key(5))
     for t in range(12):

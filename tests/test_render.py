@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+import pytest
 from PIL import Image
 
 from mars_jax.envs import rollout
@@ -42,6 +43,7 @@ def test_frame_colours_codes():
     np.testing.assert_array_equal(swarm[0, 11], render.CODE_COLOURS[0])  # far from the agent
 
 
+@pytest.mark.slow
 def test_episode_gif(tmp_path):
     env, state = _state()
     params = env.default_params

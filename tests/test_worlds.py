@@ -218,11 +218,12 @@ def test_adapters_and_renders_on_floor_plans(tmp_path, world="rooms"):
     obs, state = gym.reset(jax.random.key(0), gym.default_params)
     obs, state, reward, done, info = gym.step(jax.random.key(1), state, GREEDY, gym.default_params)
     assert obs.shape == gym.observation_space(gym.default_params).shape and np.isfinite(float(reward))
-    marl = JaxMARLSwarm(size=31, num_agents=2, world=world)
+    marl = JaxMARLSwarm(
+        size=31, num_agents=2, world=world
+    )  # its step is SwarmEnv's (tests/test_jaxmarl_adapter.py)
     obs, state = marl.reset(jax.random.key(2))
-    actions = {a: jnp.int32(GREEDY) for a in marl.agents}
-    obs, state, rewards, dones, info = marl.step(jax.random.key(3), state, actions)
-    assert set(rewards) == set(marl.agents)
+    assert set(obs) == set(marl.agents) and marl.env.cfg.world == world
+    assert_one_region(np.asarray(state.truth))
     env = SwarmEnv(size=31, num_agents=2, world=world)
     _, s = env.reset(jax.random.key(4))
     assert_one_region(np.asarray(s.truth))

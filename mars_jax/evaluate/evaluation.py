@@ -97,7 +97,7 @@ class System:
         """(env, policy) of this system at ``size`` for the model (``config``, ``net_params``)
         in a run of ``params`` (``eval_params(config)`` if None)."""
         env = self.make_env(config, size, readings)
-        return env, self.make_policy(env, config, net_params, params or eval_params(config))
+        return env, self.make_policy(env, config, net_params, params or eval_params(config, size))
 
 
 def _agents(k: int) -> Callable[[Any, int, dict | None], SwarmEnv]:
@@ -305,7 +305,7 @@ def single_agent_report(
     total reward of greedy-1, rl-1 (with Algorithm 1's fallbacks) and the ``BASELINES`` on the
     same unseen mazes, their ratios to greedy-1 (``"<system>/greedy reward"``), and the network's
     infeasible-action rate alone in the training MDP."""
-    params = params or eval_params(config)
+    params = params or eval_params(config, size)
     single = {s.name: s.build(config, net_params, size) for s in systems() if s.agents == 1}
     k_mazes, k_train = jax.random.split(key)
     res = run_systems(single, k_mazes, episodes, params)
@@ -436,7 +436,7 @@ def swarm_report(config: Any, net_params: Any, size: int, key: jax.Array, episod
     coord-greedy-k (``Coordination()`` in the model's sharing) on the same mazes, each system's
     mean reward, steps, makespan and overlap, and MARS-k's and coord-greedy-k's
     ``swarm_scores`` against greedy-k."""
-    params = eval_params(config, max_rounds=40 * size)
+    params = eval_params(config, size, max_rounds=40 * size)
     k = config.num_agents
     env = swarm_env(config, size, k)
     c = Coordination(config.sharing)
