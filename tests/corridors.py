@@ -45,6 +45,6 @@ def start_in_corridors(cfg, key):
     truth, _ = two_corridors()
     s0 = jax.jit(dqn.make_init(cfg))(key)
     params = s0.env_params.replace(maze_bank=jnp.asarray(np.stack([truth] * 4)))
-    state = jax.vmap(lambda k: corridor_state(env, params, k))(jax.random.split(key, cfg.num_envs))
-    obs = dqn._compact(cfg, jax.vmap(env.observe)(state)[:, 0])
+    state = jax.jit(jax.vmap(lambda k: corridor_state(env, params, k)))(jax.random.split(key, cfg.num_envs))
+    obs = dqn._compact(cfg, jax.jit(jax.vmap(env.observe))(state)[:, 0])
     return s0.replace(env_state=state, env_params=params, obs=obs)

@@ -162,7 +162,7 @@ def test_replay_forms_round_trip(kind, visited_states):
         obs = team_env.observe(team_env.new_maze(jax.random.key(3), team_env.default_params))
         assert float(obs[..., -1].min()) == 1.0  # each knows its teammate
     else:
-        obs = jax.vmap(ExplorationEnv(size=SIZE).observe)(_state(states, slice(0, 8)))[:, 0]
+        obs = jax.jit(jax.vmap(ExplorationEnv(size=SIZE).observe))(_state(states, slice(0, 8)))[:, 0]
     stored = observations.compact(kind, obs)
     back = observations.expand(kind, stored)
     if kind in ("features", "team"):  # float16: a relative error below 1e-3

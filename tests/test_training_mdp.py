@@ -52,9 +52,10 @@ def _replay_env(cfg, s0, actions):
     before the step, reward, info, the state after and the state before."""
     env = dqn.make_env(cfg)
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    observe = jax.jit(jax.vmap(env.observe))
     state, out = s0.env_state, []
     for t in range(actions.shape[0]):
-        obs = jax.vmap(env.observe)(state)[:, 0]
+        obs = observe(state)[:, 0]
         before = state
         _, state, reward, _, info = step(
             jax.random.split(jax.random.key(0), N), state, actions[t], s0.env_params

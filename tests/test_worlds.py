@@ -96,9 +96,11 @@ def test_settings_change_what_they_say():
     # The same key draws the same partition: second doors and left-out walls only add FREE cells.
     assert ((plain == F) <= (doors == F)).all() and (doors == F).sum() > (plain == F).sum()
     assert ((plain == F) <= (open_ == F)).all() and (open_ == F).sum() > (plain == F).sum()
-    deeper = [np.asarray(jax.vmap(lambda k, d=d: rooms.generate(k, 50, depth=d))(keys)) for d in (2, 4)]
+    deeper = [
+        np.asarray(jax.jit(jax.vmap(lambda k, d=d: rooms.generate(k, 50, depth=d)))(keys)) for d in (2, 4)
+    ]
     assert (deeper[1] == W).sum() > (deeper[0] == W).sum()  # more rooms, more wall
-    thick = np.asarray(jax.vmap(lambda k: rooms.generate(k, 50, thickness=2, depth=4))(keys))
+    thick = np.asarray(jax.jit(jax.vmap(lambda k: rooms.generate(k, 50, thickness=2, depth=4)))(keys))
     assert (thick == W).sum() > (deeper[1] == W).sum()
     sparse, dense = (np.asarray(CAVES(keys, f)) for f in (0.35, 0.5))
     assert (sparse == F).mean() > (dense == F).mean()
@@ -214,10 +216,12 @@ def test_adapters_and_renders_on_floor_plans(tmp_path, world="rooms"):
     from mars_jax.adapters.jaxmarl import JaxMARLSwarm
     from mars_jax.evaluate import render
 
+    # The adapters pass the world to the env they wrap, whose step is tested on every world above.
     gym = GymnaxExploration(size=31, world=world)
     obs, state = gym.reset(jax.random.key(0), gym.default_params)
-    obs, state, reward, done, info = gym.step(jax.random.key(1), state, GREEDY, gym.default_params)
-    assert obs.shape == gym.observation_space(gym.default_params).shape and np.isfinite(float(reward))
+    assert obs.shape == gym.observation_space(gym.default_params).shape
+    assert gym.env.cfg.world == world and not gym.env.cfg.lattice_maze
+    assert_one_region(np.asarray(state.truth))
     marl = JaxMARLSwarm(
         size=31, num_agents=2, world=world
     )  # its step is SwarmEnv's (tests/test_jaxmarl_adapter.py)
