@@ -48,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sizes", default="50,100")
     p.add_argument("--episodes", type=int, default=32, help="worlds per family and size")
     p.add_argument("--agents", type=int, default=5)
+    p.add_argument("--no-swarm", action="store_true", help="one agent only: no greedy-k, MARS-k, oracle-k")
     p.add_argument("--teacher-sizes", default="50", help="sizes the teachers play ('' for none)")
     p.add_argument("--teacher-episodes", type=int, default=8, help="worlds the teachers play")
     p.add_argument("--m", type=int, default=4, help="nearest frontier clusters a teacher tries")
@@ -131,6 +132,8 @@ def systems(world: str, size: int, args, models: dict, params) -> tuple[dict, di
         f"greedy-{k}": cheap[f"greedy-{k}"],
         f"oracle-{k}": (many, oracle.swarm_oracle(many, params, args.m, "both")),
     }
+    if args.no_swarm:
+        cheap, teachers = ({n: v for n, v in d.items() if n.endswith("-1")} for d in (cheap, teachers))
     return cheap, teachers
 
 

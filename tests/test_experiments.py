@@ -368,15 +368,27 @@ def test_world_headroom_rows_ratios_and_bad_input(tmp_path):
     )
     out = tmp_path / "headroom.json"
     argv = ["--worlds", "caves", "--sizes", "15", "--episodes", "2", "--agents", "2", "--teacher-sizes", "15"]
-    argv += ["--teacher-episodes", "2", "--m", "2", "--out", str(out)]
+    argv += [
+        "--teacher-episodes",
+        "2",
+        "--m",
+        "2",
+        "--no-swarm",
+        "--out",
+        str(out),
+    ]  # the swarm's: as swarm_teacher.py
     assert world_headroom.main(argv) == 0
     (table,) = json.loads(out.read_text())["tables"]
     assert (table["world"], table["size"]) == ("caves", 15)
     rows = {r["system"]: r for r in table["rows"]}
     assert list(rows) == [
-        "greedy-1", "own-cluster-1", "random-1", "rl-1", "greedy-2", "coord-greedy-2", "MARS-2",
-        "greedy-1 (teachers' worlds)", "oracle-1", "greedy-2 (teachers' worlds)", "oracle-2",
-    ]  # fmt: skip
+        "greedy-1",
+        "own-cluster-1",
+        "random-1",
+        "rl-1",
+        "greedy-1 (teachers' worlds)",
+        "oracle-1",
+    ]
     assert rows["greedy-1"]["reward_ratio"] == 1.0 and rows["greedy-1"]["steps"] > 0
     # looking to the end of the true world with greedy's cluster among the candidates: never below greedy
     assert rows["oracle-1"]["reward"] >= rows["greedy-1 (teachers' worlds)"]["reward"]
