@@ -213,8 +213,7 @@ def greedy_rollouts():
         env = SwarmEnv(size=31, num_agents=k)
         params = env.default_params.replace(max_rounds=400)
         step = jax.jit(jax.vmap(env.step, in_axes=(None, 0, None, None)))
-        reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))  # jitted: op by op costs 5x
-        obs, state = reset(jax.random.split(jax.random.key(k), 4), params)
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(k), 4), params)
         history = [(state, np.zeros(4, bool))]
         done_at = np.full(4, -1)
         for t in range(400):
@@ -273,11 +272,9 @@ def test_batched_step_equals_single_steps():
     env = SwarmEnv(size=31, num_agents=2)
     params = env.default_params
     keys = jax.random.split(jax.random.key(5), 3)
-    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
     actions = jnp.array([[GREEDY, 3], [12, GREEDY], [7, 7]])
-    batched = jax.jit(jax.vmap(env.step, in_axes=(None, 0, 0, None)))(
-        jax.random.key(0), state, actions, params
-    )
+    batched = jax.vmap(env.step, in_axes=(None, 0, 0, None))(jax.random.key(0), state, actions, params)
     single_step = jax.jit(env.step)
     for e in range(3):
         single = single_step(
@@ -408,7 +405,7 @@ def partial_reset():
     env = ExplorationEnv(size=15)
     params = env.params_with_maze_bank(jax.random.key(0), 64, env.default_params.replace(max_rounds=50))
     b = 16
-    _, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(jax.random.key(1), b), params)
+    _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(1), b), params)
     batched = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     for t in range(5):
         greedy = state.plan.greedy_action[:, 0]
@@ -484,7 +481,7 @@ def test_a_round_played_from_its_plans_equals_one_planned_in_turn(k, comm_range)
 
     env = SwarmEnv(size=31, num_agents=k, observation="features")
     params = env.default_params.replace(comm_range=comm_range)
-    states = jax.jit(jax.vmap(lambda key: env.new_maze(key, params)))(jax.random.split(jax.random.key(k), 6))
+    states = jax.vmap(lambda key: env.new_maze(key, params))(jax.random.split(jax.random.key(k), 6))
     policy = policies.random_feasible(env)
 
     def one(state, planned: bool):

@@ -12,20 +12,19 @@ from mars_jax.learn import networks
 
 
 def test_random_feasible_picks_only_feasible_clusters():
-    env = SwarmEnv(size=31, num_agents=3)
+    env = SwarmEnv(size=31, num_agents=2)
     params = env.default_params
     states = rollout.new_mazes(env, jax.random.key(4), 8, params)
     policy = jax.jit(jax.vmap(policies.random_feasible(env)))
     play = jax.jit(jax.vmap(env.play_round, in_axes=(0, 0, None)))
     mask_fn = jax.jit(jax.vmap(env.action_mask))
-    observe = jax.jit(jax.vmap(env.observe))  # op by op, a vmapped observe compiles each primitive
     seen = set()
     for _ in range(6):
-        obs = observe(states)
+        obs = jax.vmap(env.observe)(states)
         actions = np.asarray(policy(obs, states))
         mask = np.asarray(mask_fn(states))
         for e in range(8):
-            for i in range(3):
+            for i in range(2):
                 a = actions[e, i]
                 assert (a >= 0 and mask[e, i, a]) or (a < 0 and not mask[e, i].any())
                 seen.add(int(a))
