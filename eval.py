@@ -464,6 +464,7 @@ def evaluate_worlds(
         world = names[0]
         swarm = (swarm[0].in_world(world, args.maps), *swarm[1:])
         return evaluate(args, checked, cfg.in_world(world, args.maps), net_params, meta, swarm)
+    distributed.barrier("arguments checked")  # every process checked --out before it is cleared
     if distributed.is_primary() and out.exists() and args.overwrite:
         shutil.rmtree(out)
     tables = []

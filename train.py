@@ -51,6 +51,13 @@ def resolve_config(args):
     values.update(config_lib.check_keys({k: v for k, v in flags.items() if v is not None}, "the flags"))
     values.update(config_lib.parse_overrides(args.overrides))
     cfg = config_lib.build(values)
+    if cfg.world == "bank":  # the user's maps: a bad file is a one-line error before anything runs
+        from mars_jax.world import bank
+
+        try:
+            bank.cached_bank(cfg.maps, cfg.size)
+        except bank.MapError as e:
+            raise UsageError(f"maps: {e}") from None
     run_dir = Path(args.run_dir or f"runs/{Path(args.config).stem}-L{cfg.size}-s{cfg.seed}")
     return cfg, run_dir
 

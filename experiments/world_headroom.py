@@ -99,6 +99,9 @@ def system_row(name: str, out: dict, base: dict, seconds: float) -> dict:
         row[m] = float(np.mean(out[m]))
         stats = ratio_stats(out[m], base[m])
         row[f"{m}_ratio"], row[f"{m}_ratio_ci95"] = stats["mean"], stats["ci95"]
+    row["reward_ratio_of_means"] = (
+        row["reward"] / float(np.mean(base["reward"])) if np.mean(base["reward"]) else None
+    )
     row["terminated"] = float(np.mean(out["terminated"]))
     return row
 

@@ -32,14 +32,19 @@ def write_yaml(path, image: str, **keys) -> None:
 
 
 def plain_resample(wall: np.ndarray, size: int) -> np.ndarray:
-    """Cell (i, j) is WALL when a pixel of the square map overlaps it: pixel a overlaps cell i
-    when a * size < (i + 1) * n and (a + 1) * size > i * n."""
+    """Shrinking, cell (i, j) is WALL when a pixel of the square map overlaps it (pixel a
+    overlaps cell i when a * size < (i + 1) * n and (a + 1) * size > i * n); growing, it is the
+    pixel under its centre (the a with a <= (i + 1/2) * n / size < a + 1)."""
     n = wall.shape[0]
     out = np.zeros((size, size), bool)
     for i in range(size):
         for j in range(size):
-            rows = [a for a in range(n) if a * size < (i + 1) * n and (a + 1) * size > i * n]
-            cols = [b for b in range(n) if b * size < (j + 1) * n and (b + 1) * size > j * n]
+            if n <= size:
+                rows = [a for a in range(n) if a * 2 * size <= (2 * i + 1) * n < (a + 1) * 2 * size]
+                cols = [b for b in range(n) if b * 2 * size <= (2 * j + 1) * n < (b + 1) * 2 * size]
+            else:
+                rows = [a for a in range(n) if a * size < (i + 1) * n and (a + 1) * size > i * n]
+                cols = [b for b in range(n) if b * size < (j + 1) * n and (b + 1) * size > j * n]
             out[i, j] = wall[np.ix_(rows, cols)].any()
     return out
 
@@ -60,6 +65,13 @@ def test_map_server_rule_by_hand(tmp_path):
     np.testing.assert_array_equal(bank.read(tmp_path / "m.png"), [[W, F, U], [U, W, F]])
 
 
+def test_thresholds_compare_exact_occupancies(tmp_path):
+    # p = (255 - 204) / 255 is 0.2 exactly (1 - 204 / 255 is not): not below free_thresh 0.2
+    write_pgm(tmp_path / "m.pgm", np.array([[204, 205]]))
+    write_yaml(tmp_path / "m.yaml", "m.pgm", free_thresh=0.2, occupied_thresh=0.65)
+    np.testing.assert_array_equal(bank.read(tmp_path / "m.yaml"), [[U, F]])
+
+
 def test_npy_kinds_by_hand(tmp_path):
     np.save(tmp_path / "b.npy", np.array([[True, False]]))
     np.save(tmp_path / "c.npy", np.array([[0, 1, 2]], np.int8))  # this library's cell codes
@@ -77,7 +89,7 @@ def test_to_world_keeps_thin_walls_and_the_largest_region():
     cells = np.full((30, 40), F, np.int8)
     cells[:, 29] = W
     cells[5, 3] = U  # unknown is WALL
-    world = bank.to_world(cells, 20)
+    world = bank.to_world(cells, 20)  # the known part is the whole map here: no crop
     assert world.shape == (20, 20) and world.dtype == np.int8
     assert (world[15:] == W).all()  # the padding (rows 30-39 of the map)
     assert (world[:, 14:] == W).all()  # the wall's cell column and the smaller room beyond it
@@ -98,6 +110,10 @@ def test_resampling_agrees_with_a_plain_reference(h, w, size, share, seed):
     rng = np.random.default_rng(seed)
     wall = rng.random((h, w)) < share
     cells = np.where(wall, W, F).astype(np.int8)
+    rows, cols = np.nonzero(~wall)  # the map's known part, one cell of margin
+    if rows.size:
+        wall = wall[max(rows.min() - 1, 0) : rows.max() + 2, max(cols.min() - 1, 0) : cols.max() + 2]
+    h, w = wall.shape
     side = max(h, w)
     square = np.ones((side, side), bool)
     square[:h, :w] = wall
@@ -144,6 +160,7 @@ def test_map_files_of_a_folder_read_each_map_once(tmp_path):
         ("m.pgm", lambda d: (d / "m.pgm").write_bytes(b"P5 junk"), "not a readable image"),
         ("m.npy", lambda d: (d / "m.npy").write_bytes(b"junk"), "not a readable .npy"),
         ("m.npy", lambda d: np.save(d / "m.npy", np.zeros((2, 2, 2))), "2-D"),
+        ("m.npy", lambda d: np.savez(d / "m.npz", a=1) or (d / "m.npz").rename(d / "m.npy"), "an archive"),
         ("m.npy", lambda d: np.save(d / "m.npy", np.array([[5, 300]])), "integer grids hold"),
         ("m.npy", lambda d: np.save(d / "m.npy", np.ones((20, 20), bool)), "no FREE cell"),
         ("m.txt", lambda d: (d / "m.txt").write_text("x"), "unknown kind"),
@@ -176,3 +193,20 @@ def test_envs_play_on_a_bank_of_maps(tmp_path):
             jax.random.key(t), state, jnp.full(2, GREEDY, jnp.int32), params
         )
     assert float(info.coverage) > 0 and np.isfinite(np.asarray(reward)).all()
+
+
+def test_growing_keeps_thin_corridors_and_the_known_part_is_kept():
+    # a comb of 1-pixel corridors grown from 31 to 50 cells: every corridor survives
+    comb = np.full((31, 31), W, np.int8)
+    comb[1:-1, 1:-1:2] = F
+    comb[1, 1:-1] = F  # the spine that joins the teeth
+    world = bank.to_world(comb, 50)
+    assert_one_region(world)
+    assert len(plain_regions((world == F)[10:-1])) == 15  # below the spine: 15 separate teeth
+    # a small building in a large unknown grid (what map_saver writes): cut to its known part
+    grid = np.full((400, 400), U, np.int8)
+    grid[200:220, 100:130] = F
+    grid[199, 99:131] = grid[220, 99:131] = W
+    grid[199:221, 99] = grid[199:221, 130] = W
+    world = bank.to_world(grid, 20)
+    assert (world == F).sum() >= 18 * 10  # the building fills the world, not a speck of it

@@ -197,10 +197,12 @@ def test_config_keys_reach_the_env_and_its_params(tmp_path):
     banked = DQNConfig(world="bank", maps=str(tmp_path / "m.npy"))
     check_config(banked)
     assert banked.env_params().maze_bank.shape == (1, 50, 50)
+    # The maps' files are read where they are used (a missing one: train.py's and eval.py's
+    # one-line errors), so a config, or a saved model, holding them builds without them.
+    assert DQNConfig(world="bank", maps=str(tmp_path / "gone.npy")).world == "bank"
     for bad, message in [
         (dict(world="bank"), "world 'bank' explores the user's maps"),
         (dict(maps=str(tmp_path / "m.npy")), "read by world 'bank' only"),
-        (dict(world="bank", maps=str(tmp_path / "gone.npy")), "no such file or folder"),
         (dict(world="room"), "did you mean 'rooms'"),
         (dict(world="rooms", open_plan=2.0), r"open_plan must be a number in \[0.0, 1.0\]"),
     ]:

@@ -280,8 +280,8 @@ def _check_choices(c: DQNConfig) -> None:
         if c.maps:
             raise ValueError(f"maps {c.maps!r} are read by world 'bank' only, got world {c.world!r}")
         raise ValueError("world 'bank' explores the user's maps: set maps to a map file or folder")
-    if c.world == "bank":
-        bank.cached_bank(c.maps, c.size)  # a bad map file: a MapError (ValueError) naming it
+    # The maps' files are read where they are used (train.py checks them first), not here: a
+    # model trained on a bank still loads where its maps are not.
     if c.num_envs > c.buffer_size:
         raise ValueError(f"buffer_size ({c.buffer_size}) must hold one batch of num_envs ({c.num_envs})")
     if len(c.features) != len(c.strides) or not c.features:

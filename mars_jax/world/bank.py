@@ -58,6 +58,9 @@ def read(path: str | Path) -> np.ndarray:
 
 def to_world(cells: np.ndarray, size: int, name: str = "map") -> np.ndarray:
     """int8[size, size] FREE / WALL: ``cells`` (UNKNOWN / FREE / WALL) made a world (above)."""
+    rows, cols = np.nonzero(cells == FREE)
+    if rows.size:  # the map's known part (map_saver writes the whole grid around it), one cell of margin
+        cells = cells[max(rows.min() - 1, 0) : rows.max() + 2, max(cols.min() - 1, 0) : cols.max() + 2]
     wall = cells != FREE
     h, w = wall.shape
     side = max(h, w)
@@ -121,8 +124,13 @@ def _image_of(yaml_path: Path) -> Path | None:
 
 
 def _resample_any(wall: np.ndarray, size: int) -> np.ndarray:
-    """bool[size, size]: a cell is True where any pixel of the square ``wall`` it overlaps is."""
+    """bool[size, size]: shrinking, a cell is True where any pixel of the square ``wall`` it
+    overlaps is (thin walls survive); growing, each cell takes the pixel under its centre (thin
+    corridors survive)."""
     n = wall.shape[0]
+    if n <= size:
+        idx = ((2 * np.arange(size) + 1) * n) // (2 * size)
+        return wall[np.ix_(idx, idx)]
     i = np.arange(size)
     lo = (i * n) // size
     hi = np.maximum(-((-(i + 1) * n) // size), lo + 1)  # ceil((i + 1) * n / size), exclusive
@@ -209,41 +217,41 @@ def _fraction(meta: dict, key: str, default: float, path: Path) -> float:
     return float(v)
 
 
-def _read_image(path: Path) -> np.ndarray:
-    """Pixel values float64[H, W] in [0, 1] (colour channels averaged, alpha ignored)."""
+def _read_image(path: Path) -> tuple[np.ndarray, float]:
+    """(pixel values float64[H, W], the largest value the image can hold): colour channels
+    averaged (palette images as their RGB colours), alpha ignored."""
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as im:
             im.load()
-            if im.mode not in ("1", "L", "LA", "RGB", "RGBA", "I") and not im.mode.startswith("I;16"):
-                im = im.convert("L")  # palette and float images: their grey levels
+            if im.mode in ("P", "PA"):
+                im = im.convert("RGB")
+            elif im.mode not in ("1", "L", "LA", "RGB", "RGBA", "I") and not im.mode.startswith("I;16"):
+                im = im.convert("L")  # float and other images: their grey levels
             mode = im.mode
             a = np.asarray(im)
-    except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as e:
+    except (OSError, UnidentifiedImageError, SyntaxError, ValueError, Image.DecompressionBombError) as e:
         raise MapError(f"map {path}: not a readable image ({type(e).__name__})") from None
-    if a.ndim == 3:
-        a = a[..., : 3 if a.shape[-1] >= 3 else 1].mean(-1)
-    if mode == "1":
-        top = 1.0
-    elif mode.startswith("I"):  # 16-bit images (some Pillow versions open them as 32-bit "I")
-        top = 65535.0 if mode.startswith("I;16") or a.max() > 255 else 255.0
-    else:
-        top = 255.0
     if a.size == 0:
         raise MapError(f"map {path}: the image is empty")
-    return np.asarray(a, np.float64) / top
+    if a.ndim == 3:
+        a = a[..., : 3 if a.shape[-1] >= 3 else 1].mean(-1)
+    # 16-bit images open as "I;16" or, in newer Pillow, as 32-bit "I" scaled to 0-65535
+    top = 1.0 if mode == "1" else 65535.0 if mode.startswith("I") else 255.0
+    return np.asarray(a, np.float64), top
 
 
 def _classify_image(
-    value: np.ndarray, occupied: float, free: float, negate: bool, mode: str, path: Path
+    image: tuple[np.ndarray, float], occupied: float, free: float, negate: bool, mode: str, path: Path
 ) -> np.ndarray:
-    """map_server's rule: occupancy p = 1 - value (value if ``negate``); WALL above
-    ``occupied``, FREE below ``free``, UNKNOWN between. ``raw`` mode: the pixel's 0-255 value
-    is the OccupancyGrid's (0-100 percent, more is unknown)."""
+    """map_server's rule on an image (values, top): occupancy p = (top - value) / top (value /
+    top if ``negate``); WALL above ``occupied``, FREE below ``free``, UNKNOWN between. ``raw``
+    mode: the pixel's value is the OccupancyGrid's (0-100 percent, more is unknown)."""
+    value, top = image
     if mode == "raw":
-        return _classify_grid(np.rint(value * 255).astype(np.int64), occupied, free, path)
-    p = value if negate else 1.0 - value
+        return _classify_grid(np.rint(value).astype(np.int64), occupied, free, path)
+    p = value / top if negate else (top - value) / top
     return _classes(p > occupied, p < free)
 
 
@@ -266,6 +274,8 @@ def _read_npy(path: Path) -> np.ndarray:
         a = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as e:
         raise MapError(f"map {path}: not a readable .npy file ({type(e).__name__})") from None
+    if not isinstance(a, np.ndarray):  # an .npz archive under an .npy name
+        raise MapError(f"map {path}: not a single .npy array (an archive of {len(a.files)})")
     if a.ndim != 2 or 0 in a.shape:
         raise MapError(f"map {path}: an occupancy grid is 2-D, got shape {a.shape}")
     if a.dtype == np.bool_:
