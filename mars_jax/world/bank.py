@@ -12,12 +12,13 @@ Readable files:
   OccupancyGrid (-1 unknown, 0-100 percent occupied, thresholded like an image); floats as the
   chance of being occupied (NaN unknown).
 
-Each map becomes a world of side ``size`` (``to_world``): unknown cells are WALL, the map is
-padded with WALL to a square (bottom and right), resampled so that a cell is WALL where any map
-pixel it overlaps is WALL (thin walls survive shrinking), its outer ring set to WALL, and only
-its largest connected FREE region kept FREE, so every FREE cell is reachable as in the
-generated worlds. Loading runs on the host (NumPy, file I/O) once per run; the worlds then go
-into ``EnvParams.maze_bank``.
+Each map becomes a world of side ``size`` (``to_world``): cut to its known part (the box of
+its FREE cells, one pixel of margin), unknown cells WALL, padded with WALL to a square (bottom
+and right), resampled (shrinking, a cell is WALL where any pixel it overlaps is, so thin walls
+survive; growing, a cell takes the pixel under its centre, so thin corridors survive), its
+outer ring set to WALL, and only its largest connected FREE region kept FREE, so every FREE
+cell is reachable as in the generated worlds. Loading runs on the host (NumPy, file I/O) once
+per run; the worlds then go into ``EnvParams.maze_bank``.
 """
 
 from __future__ import annotations
