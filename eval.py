@@ -196,14 +196,15 @@ def check_args(args: argparse.Namespace) -> dict:
         if processes > 1:
             where = f"devices ({devices}) times processes ({processes})"
         raise UsageError(f"--episodes ({args.episodes}) must be divisible by the number of {where}")
+    oracle = oracle_horizon(args.oracle)
     return {
-        "systems": check_systems(args, sweep, oracle_horizon(args.oracle)),
+        "systems": check_systems(args, sweep, oracle),
         "sizes": sizes,
         "worlds": worlds,
         "sweep": sweep,
         "out": out,
         "devices": devices,
-        "oracle": oracle_horizon(args.oracle),
+        "oracle": oracle,
     }
 
 
