@@ -350,11 +350,11 @@ def test_explore_feasible_draws_only_feasible_clusters():
         size=15, num_envs=16, total_steps=16 * 4, buffer_size=64, learning_starts=10**6,
         maze_bank=8, features=(2, 2), epsilon_start=1.0, epsilon_end=1.0, explore_feasible=1.0,
     )  # fmt: skip
-    cfg0 = dataclasses.replace(cfg, explore_feasible=0.0)
     _, m1 = jax.jit(dqn.make_train(cfg))(jax.random.key(3))
-    _, m0 = jax.jit(dqn.make_train(cfg0))(jax.random.key(3))
     assert float(m1["infeasible"].max()) == 0.0
-    assert float(m0["infeasible"].mean()) > 0.3  # uniform over 25 clusters: mostly infeasible
+    # Not for want of infeasible clusters: uniform over the 25 clusters would mostly be infeasible.
+    frontier = jax.jit(dqn.make_init(cfg))(jax.random.key(3)).env_state.plan.frontier
+    assert float(frontier.mean()) < 0.5
 
 
 @pytest.mark.slow
@@ -376,12 +376,14 @@ def test_short_run_learns_to_avoid_infeasible_actions():
     def before_after(key):
         start = init(key)
         end, metrics = train(key)
+        # Both parameter sets through one rollout (vmapped): the program holds one copy of it.
+        both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), start.params, end.params)
         rate = lambda p: policies.train_mode_infeasible_rate(
             env, start.env_params, networks.from_config(cfg), p, jax.random.key(11), 32, 20
         )
-        return rate(start.params), rate(end.params), metrics
+        return jax.vmap(rate)(both), metrics
 
-    before, after, metrics = before_after(jax.random.key(0))
+    (before, after), metrics = before_after(jax.random.key(0))
     assert float(before) > 0.5, before
     assert float(after) < 0.5 * float(before), (before, after)
     assert np.isfinite(np.asarray(metrics["loss"][-50:])).all()

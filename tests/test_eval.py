@@ -31,11 +31,11 @@ MODEL = ROOT / "checkpoints" / "default"
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    """One real run: size 15, 3 mazes, k = 1 (so greedy-k must equal greedy-1), a sweep to k = 2
-    and one rendered maze per system, in two of the swarm rules' other readings (with one agent
-    every reading coincides; MARS-2 shows that they reach the env)."""
+    """One real run: size 15, 3 mazes, k = 1 (so greedy-k must equal greedy-1) and a sweep to
+    k = 2, in two of the swarm rules' other readings (with one agent every reading coincides;
+    MARS-2 shows that they reach the env). Renders are tested on the worlds' run below."""
     out = tmp_path_factory.mktemp("eval") / "out"
-    argv = ["--sizes", "15", "--episodes", "3", "--agents", "1", "--k-sweep", "1,2", "--render", "1"]
+    argv = ["--sizes", "15", "--episodes", "3", "--agents", "1", "--k-sweep", "1,2"]
     argv += ["--new-squares", "own", "--comm-range", "2.5", "--time-repeats", "2", "--oracle", "2"]
     rc = eval_cli.main([*argv, "--checkpoint", str(MODEL), "--out", str(out), "--no-progress"])
     return rc, out
@@ -91,11 +91,7 @@ def test_run_writes_results_figures_and_renders(small_run):
         mars2["new_own"]["mean"] > mars2["new_squares"]["mean"]
     )  # unlimited range: equal (maps always merged)
     assert eval_cli.json_number(float("inf")) == "inf" and eval_cli.json_number(2.5) == 2.5  # strict JSON
-    assert not list((out / "render").glob("L15_oracle-1_*"))  # the teacher is not rendered
-    for name in ("greedy-1", "rl-1", "greedy-1", "MARS-1", "MARS-1-alone"):
-        gif = Image.open(out / "render" / f"L15_{name}_0.gif")
-        assert gif.format == "GIF" and gif.n_frames >= 1 and gif.size[1] == 15 * 3 + 14
-        assert Image.open(out / "render" / f"L15_{name}_0.png").format == "PNG"
+    assert not (out / "render").exists()  # no --render
 
 
 @pytest.mark.slow
@@ -319,6 +315,9 @@ def test_systems_evaluate_in_the_models_world():
     assert params.loop_fraction == 0.3 and params.coverage == 0.5
     registry = evaluation.systems(3, sweep=(2,))
     assert [s.name for s in registry] == [*evaluation.SYSTEMS, *evaluation.BASELINES, "MARS-2"]
+    # --render draws every system but the teacher (its batched look-aheads have no one episode)
+    with_oracle = evaluation.systems(3, oracle=2)
+    assert [s.name for s in with_oracle if not s.render] == ["oracle-1"]
     assert [s.label for s in registry[:5]] == ["greedy-1", "rl-1", "greedy-3", "MARS-3", "MARS-3-alone"]
     assert [s.model for s in registry[:5]] == ["single", "single", "single", "swarm", "single"]
     net_params = networks.init_params(cfg, jax.random.key(0))
@@ -345,8 +344,8 @@ def test_systems_evaluate_in_the_models_world():
 
 @pytest.mark.slow
 def test_worlds_write_a_folder_each_and_a_table_of_all(tmp_path):
-    """--worlds caves,bank with --maps: each world's results in its folder, worlds.md with both
-    tables, the bank's worlds the user's map resampled."""
+    """--worlds caves,bank with --maps: each world's results and renders in its folder, worlds.md
+    with both tables, the bank's worlds the user's map resampled."""
     from mars_jax.world import bank
 
     pixels = np.full((30, 30), 254, np.uint8)
@@ -356,12 +355,16 @@ def test_worlds_write_a_folder_each_and_a_table_of_all(tmp_path):
     (tmp_path / "m.yaml").write_text("image: m.pgm\nresolution: 0.05\nnegate: 0\n")
     out = tmp_path / "out"
     argv = ["--worlds", "caves,bank", "--maps", str(tmp_path / "m.yaml"), "--sizes", "15", "--episodes", "2"]
-    argv += ["--agents", "2", "--k-sweep", "", "--systems", "MARS-2", "--no-progress", "--out", str(out)]
-    assert eval_cli.main(argv) == 0
+    argv += ["--agents", "2", "--k-sweep", "", "--systems", "MARS-2", "--render", "1"]
+    assert eval_cli.main([*argv, "--no-progress", "--out", str(out)]) == 0
     for world in ("caves", "bank"):
         payload = json.loads((out / world / "results.json").read_text())
         assert payload["complete"] and payload["world"] == world
         assert set(payload["results"]["15"]) == {"greedy-1", "MARS-k"}  # --systems, and greedy-1
+        for name in ("greedy-1", "MARS-2"):  # one rendered world per system, in the world's folder
+            gif = Image.open(out / world / "render" / f"L15_{name}_0.gif")
+            assert gif.format == "GIF" and gif.n_frames >= 1 and gif.size[1] == 15 * 3 + 14
+            assert Image.open(out / world / "render" / f"L15_{name}_0.png").format == "PNG"
     table = (out / "worlds.md").read_text()
     assert "## caves" in table and "## bank" in table and table.count("| 15 | greedy-1 |") == 2
     # the bank's worlds are the map, resampled: the one the systems explore

@@ -1,10 +1,12 @@
 """The tiny training config the train.py tests share (15x15 mazes, 4 envs, a 2/4-filter CNN):
 one compilation serves every test that uses it (the other keys only steer the host loop)."""
 
-# For the few tests that run long (short learning runs): XLA's full optimisation for that one
-# program, against conftest's level 0 for the rest. A learning run of 150 iterations on 2 cores:
-# 80 s compile + 81 s run at level 0, 94 + 19 s here (2026-12-18), the same results.
-OPTIMISED = {"xla_backend_optimization_level": 3}
+# For the few tests that run long (short learning runs): XLA's optimisation level 1 for that one
+# program, against conftest's level 0 for the rest. test_dqn's learning run of 150 iterations
+# (compile + run, two runs each, AMD EPYC, 2 cores, 2026-12-21): level 0 20.0 + 14.7 and
+# 14.6 + 17.0 s, level 1 26.8 + 5.5 and 20.5 + 4.9 s, level 3 34.6 + 5.9 and 26.2 + 5.1 s; the
+# same infeasible rates at every level.
+OPTIMISED = {"xla_backend_optimization_level": 1}
 
 TINY = {
     "size": 15,

@@ -4,7 +4,8 @@
 Under ``jax.vmap`` a per-item ``lax.cond`` becomes a select: both branches run for every item.
 ``where_needed`` carries a batching rule instead, which looks at the whole batch once: nothing
 is computed when no item needs it, the needing items are gathered into a fraction of the batch
-when they fit, and the whole batch is computed otherwise. Results are exactly the per-item ones.
+when they fit (batches of ``MIN_GATHER_BATCH`` or more), and the whole batch is computed
+otherwise. Results are exactly the per-item ones.
 """
 
 from __future__ import annotations
@@ -16,6 +17,11 @@ import jax
 import jax.numpy as jnp
 
 COMPACT_FRACTION = 8  # the gathered branch holds batch // 8 items (at least 1)
+# Batches under this size have no gathered branch (none or everyone): it would hold one or two
+# items, and each branch is a copy of ``fn`` in the compiled program (nested rules multiply them).
+# Tracing and compiling the trainer at 4 envs on 15x15 mazes: 24.0 and 25.0 s with it, 18.7 and
+# 18.1 s without (StableHLO 17,387 lines against 12,539; AMD EPYC, 2 cores, 2026-12-21).
+MIN_GATHER_BATCH = 16
 
 
 def broadcast_unbatched(axis_size: int, in_batched, *args: Any) -> list[Any]:
@@ -86,8 +92,11 @@ def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: 
             pick = lambda a, b: jnp.where(need.reshape(-1, *(1,) * (a.ndim - 1)), a, b)  # noqa: E731
             return jax.tree_util.tree_map(pick, out, fallback)
 
-        branch = jnp.where(count == 0, 0, jnp.where(count <= cap, 1, 2))
-        out = jax.lax.switch(branch, [lambda: fallback, gathered, everyone])
+        if axis_size < MIN_GATHER_BATCH:
+            out = jax.lax.cond(count == 0, lambda: fallback, everyone)
+        else:
+            branch = jnp.where(count == 0, 0, jnp.where(count <= cap, 1, 2))
+            out = jax.lax.switch(branch, [lambda: fallback, gathered, everyone])
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return single(need, fallback, *args)
