@@ -139,6 +139,10 @@ def test_map_files_of_a_folder_read_each_map_once(tmp_path):
     (tmp_path / "notes.txt").write_text("not a map")
     files = bank.map_files(tmp_path)
     assert [f.name for f in files] == ["a.yaml", "b.npy"]
+    # Named twice, or an image beside the YAML that names it: still each map once.
+    again = f"{tmp_path},{tmp_path / 'b.npy'},{tmp_path / 'a.pgm'}"
+    assert [f.name for f in bank.map_files(again)] == ["a.yaml", "b.npy"]
+    assert [f.name for f in bank.map_files(f"{tmp_path / 'a.pgm'},{tmp_path / 'a.yaml'}")] == ["a.yaml"]
     worlds = bank.load_bank(f"{tmp_path / 'a.yaml'},{tmp_path / 'b.npy'}", 16)
     assert worlds.shape == (2, 16, 16)
     for one in worlds:

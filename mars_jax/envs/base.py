@@ -19,7 +19,7 @@ from mars_jax.envs import (
     teammates,
 )
 from mars_jax.envs.types import AgentState, EnvConfig, EnvParams, EnvState, Metrics
-from mars_jax.world import batching, lidar, maps, maze, worlds
+from mars_jax.world import batching, lidar, maps, maze, settings, worlds
 
 GREEDY = -1  # an action that asks for the greedy local planner (greedy-1 / greedy-k)
 
@@ -124,21 +124,8 @@ class BaseEnv:
     def generate_world(self, key: jax.Array, params: EnvParams) -> jax.Array:
         """A new world int8[L, L] of ``cfg.world`` (``world.worlds.generate``)."""
         c = self.cfg
-        return worlds.generate(
-            key,
-            c.world,
-            c.size,
-            c.width,
-            c.thickness,
-            c.room_depth,
-            c.room_min_side,
-            c.door_width,
-            c.cave_steps,
-            params.loop_fraction,
-            params.extra_doors,
-            params.open_plan,
-            params.cave_fill,
-        )
+        static, shares = settings.of(c, settings.STATIC), settings.of(params, settings.SHARES)
+        return worlds.generate(key, c.world, c.size, **static, **shares)
 
     def draw_maze(self, key: jax.Array, params: EnvParams) -> jax.Array:
         """The next world: one of ``params.maze_bank`` where there is a bank, else a new one."""

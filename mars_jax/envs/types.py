@@ -12,7 +12,7 @@ from flax import struct
 
 from mars_jax.envs import observation_kinds
 from mars_jax.envs.rule_variants import COMM_RANGE, READINGS, SHARING
-from mars_jax.world import lidar, maps, paths, worlds
+from mars_jax.world import lidar, maps, paths, settings, worlds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,16 +74,8 @@ class EnvConfig:
     sharing: str = "maps"
 
     def __post_init__(self):
-        worlds.check(  # raises ValueError naming the problem
-            self.world,
-            self.size,
-            self.width,
-            self.thickness,
-            self.room_depth,
-            self.room_min_side,
-            self.door_width,
-            self.cave_steps,
-        )
+        # raises ValueError naming the problem
+        worlds.check(self.world, self.size, **settings.of(self, settings.STATIC))
         checks = [
             (self.num_agents >= 1, f"num_agents must be at least 1, got {self.num_agents}"),
             (self.window % 2 == 1, f"window must be odd, got {self.window}"),

@@ -81,22 +81,27 @@ def load(path: str | Path, size: int) -> np.ndarray:
 
 
 def map_files(spec: str | Path) -> list[Path]:
-    """The map files ``spec`` names: a file, a folder (its readable files, sorted; an image a
-    YAML there names is read through that YAML only) or several of these joined by commas."""
-    files: list[Path] = []
+    """The map files ``spec`` names: a file, a folder (its readable files, sorted) or several of
+    these joined by commas. Each map is read once: a file named twice (say a folder and a file
+    in it) once, and an image a YAML among them names through that YAML only."""
+    found: list[Path] = []
     for part in str(spec).split(","):
         part = part.strip()
         if not part:
             continue
         p = Path(part)
         if p.is_dir():
-            found = sorted(f for f in p.iterdir() if f.suffix.lower() in SUFFIXES and f.is_file())
-            named = {_image_of(f) for f in found if f.suffix.lower() in (".yaml", ".yml")}
-            files += [f for f in found if f.resolve() not in named]
+            found += sorted(f for f in p.iterdir() if f.suffix.lower() in SUFFIXES and f.is_file())
         elif p.is_file():
-            files.append(p)
+            found.append(p)
         else:
             raise MapError(f"map {p}: no such file or folder")
+    named = {_image_of(f) for f in found if f.suffix.lower() in (".yaml", ".yml")}
+    files, seen = [], set()
+    for f in found:
+        if f.resolve() not in named and f.resolve() not in seen:
+            seen.add(f.resolve())
+            files.append(f)
     if not files:
         raise MapError(f"maps {str(spec)!r}: no map file found (readable: {', '.join(SUFFIXES)})")
     return files

@@ -12,10 +12,10 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from mars_jax.world import regions
 from mars_jax.world.maps import CELL_DTYPE, FREE, WALL
+from mars_jax.world.settings import check_share
 
 MIN_SIZE = 15
 MAX_STEPS = 16
@@ -27,15 +27,6 @@ def check(size: int, steps: int) -> None:
         raise ValueError(f"caves: size must be at least {MIN_SIZE}, got {size}")
     if not 0 <= steps <= MAX_STEPS:
         raise ValueError(f"caves: cave_steps must lie in [0, {MAX_STEPS}], got {steps}")
-
-
-def check_fill(fill) -> None:
-    """Raise ValueError unless a concrete ``fill`` lies in [0, 1] (traced values pass)."""
-    if isinstance(fill, jax.core.Tracer):
-        return
-    v = np.asarray(fill)
-    if v.shape != () or not np.issubdtype(v.dtype, np.number) or not 0.0 <= float(v) <= 1.0:
-        raise ValueError(f"caves: cave_fill must be a number in [0, 1], got {fill!r}")
 
 
 def _smooth(wall: jax.Array) -> jax.Array:
@@ -69,5 +60,5 @@ def generate(key: jax.Array, size: int, fill: float | jax.Array = 0.45, steps: i
     Pure and jit-compiled once per static setting; ``jax.vmap`` batches it.
     """
     check(size, steps)
-    check_fill(fill)
+    check_share(fill, "caves: cave_fill")
     return _generate(key, jnp.asarray(fill, jnp.float32), size, steps)

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mars_jax.world.maps import CELL_DTYPE, FREE, WALL
+from mars_jax.world.settings import check_share
 
 MIN_SIZE = 15
 
@@ -60,17 +61,6 @@ def lattice(size: int, width: int = 1, thickness: int = 1) -> Lattice:
             f"{thickness}: it fits fewer than 2 maze cells per side"
         )
     return Lattice(int(size), int(width), int(thickness), int(n), int(thickness + n * (width + thickness)))
-
-
-def check_loop_fraction(loop_fraction) -> None:
-    """Raise ValueError unless a concrete loop fraction lies in [0, 1] (traced values pass)."""
-    if isinstance(loop_fraction, jax.core.Tracer):
-        return
-    value = np.asarray(loop_fraction)
-    if value.shape != () or not np.issubdtype(value.dtype, np.number):
-        raise ValueError(f"maze loop fraction must be a number, got {loop_fraction!r}")
-    if not (0.0 <= float(value) <= 1.0):
-        raise ValueError(f"maze loop fraction must lie in [0, 1], got {float(value)}")
 
 
 _NO_EDGE = 0xFFFFFFFF
@@ -248,7 +238,7 @@ def generate_batch(
 def _checked(size: int, width: int, thickness: int, loop_fraction) -> jax.Array:
     """Validate the maze parameters (ValueError naming the bad one); loop_fraction as float32."""
     lattice(size, width, thickness)
-    check_loop_fraction(loop_fraction)
+    check_share(loop_fraction, "maze: loop_fraction")
     return jnp.asarray(loop_fraction, jnp.float32)
 
 

@@ -20,9 +20,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from mars_jax.world.maps import CELL_DTYPE, FREE, WALL
+from mars_jax.world.settings import check_share
 
 MAX_DEPTH = 8
 MIN_SIZE = 15
@@ -64,15 +64,6 @@ def check(size: int, thickness: int, depth: int, min_side: int, door_width: int)
     for ok, message in checks:
         if not ok:
             raise ValueError(message)
-
-
-def check_share(name: str, value) -> None:
-    """Raise ValueError unless a concrete share lies in [0, 1] (traced values pass)."""
-    if isinstance(value, jax.core.Tracer):
-        return
-    v = np.asarray(value)
-    if v.shape != () or not np.issubdtype(v.dtype, np.number) or not 0.0 <= float(v) <= 1.0:
-        raise ValueError(f"rooms: {name} must be a number in [0, 1], got {value!r}")
 
 
 def _pick(key: jax.Array, ok: jax.Array) -> jax.Array:
@@ -215,8 +206,8 @@ def generate(
     Pure and jit-compiled once per static setting; ``jax.vmap`` batches it.
     """
     check(size, thickness, depth, min_side, door_width)
-    check_share("extra_doors", extra_doors)
-    check_share("open_plan", open_plan)
+    check_share(extra_doors, "rooms: extra_doors")
+    check_share(open_plan, "rooms: open_plan")
     return _generate(
         key,
         jnp.asarray(extra_doors, jnp.float32),
