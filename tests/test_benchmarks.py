@@ -145,3 +145,18 @@ def test_decision_benchmark_imports_another_revision_beside_this_one():
     flat = decision.load_library("f47a558")
     assert flat["swarm"].__name__ == "mars_jax.env" and flat["checkpoint"].__name__ == "mars_jax.checkpoint"
     assert hasattr(flat["swarm"], "SwarmEnv") and not hasattr(flat["networks"], "from_config")
+
+
+def test_compile_time_benchmark_writes_json(tmp_path, capsys):
+    import jax
+
+    from benchmarks import compile_time
+
+    out = tmp_path / "compile.json"
+    assert compile_time.main(["--configs", "tiny", "--repeats", "1", "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["config"] == "tiny" and row["num_envs"] == 4
+    assert row["trace_lower_s"] > 0 and row["compile_s"] > 0 and row["stablehlo_lines"] > 1000
+    assert jax.config.jax_enable_compilation_cache  # the tests' persistent cache is back on
+    assert compile_time.main(["--configs", "tiny,huge", "--out", str(tmp_path / "x.json")]) == 2
+    assert "--configs" in capsys.readouterr().err and not (tmp_path / "x.json").exists()
