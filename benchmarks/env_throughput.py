@@ -231,6 +231,15 @@ def print_row(row: dict, baseline: str | None) -> None:
     print(f"{msg}  x{row['speedup']:6.1f}{extra}", flush=True)
 
 
+def has_worlds(lib: dict) -> bool:
+    """Whether a library's envs take a ``world`` (revisions before the worlds do not)."""
+    try:
+        lib["swarm"].SwarmEnv(size=15, num_agents=1, world="caves")
+    except TypeError:
+        return False
+    return True
+
+
 def measure_grid(
     args: argparse.Namespace, libs: dict, info: dict, sizes: list[int], nums: list[int], ks: list[int]
 ) -> list[dict]:
@@ -241,7 +250,7 @@ def measure_grid(
     for world, size, k in itertools.product(args.world_list, sizes, ks):
         ref_rate = None
         # a revision older than the worlds times the mazes only
-        world_libs = libs if world == "maze" else {"this": libs["this"]}
+        world_libs = {name: lib for name, lib in libs.items() if world == "maze" or has_worlds(lib)}
         for n in nums:
             rates = jax_rates(world_libs, size, k, n, args.rounds, args.repeats, args.seed, world)
             states = rates["this"][2]

@@ -41,14 +41,13 @@ def test_env_throughput_benchmark_writes_json(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert len(rows) == 1 and rows[0]["jax_dps"] > 0 and rows[0]["reference_dps"] > 0
     assert rows[0]["baseline"] == "HEAD" and rows[0]["baseline_dps"] > 0 and rows[0]["vs_baseline"] > 0
-    # --worlds: each world family's rate beside the maze's
+    # --worlds: each world family's rate beside the maze's, and beside the revision's
     worlds = ["--sizes", "31", "--num-envs", "2", "--agents", "1", "--rounds", "2", "--repeats", "1"]
-    assert (
-        env_throughput.main([*worlds, "--reference-mazes", "1", "--out", str(out), "--worlds", "maze,caves"])
-        == 0
-    )
+    worlds += ["--reference-mazes", "1", "--worlds", "maze,caves", "--baseline", "HEAD"]
+    assert env_throughput.main([*worlds, "--out", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
     assert [r["world"] for r in rows] == ["maze", "caves"] and rows[1]["vs_maze"] > 0
+    assert rows[1]["baseline_dps"] > 0 and rows[1]["vs_baseline"] > 0
     assert env_throughput.main(["--sizes", "abc", "--out", str(tmp_path / "x.json")]) == 2
     assert env_throughput.main(["--worlds", "bank", "--out", str(tmp_path / "x.json")]) == 2
     bad = env_throughput.main(["--baseline", "no-such-revision", "--out", str(tmp_path / "y.json")])
