@@ -13,7 +13,7 @@ from mars_jax.envs.base import GREEDY
 from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.world import maps
 
-B = 40  # items: the walk's tiers run 40, 20, 10 (MIN_TIER 8); the planner's compact branch holds 5
+B = 40  # items: the walk's tiers run 40, 20, 10, 5, 2 (MIN_TIER 2); the planner's compact branch holds 5
 
 
 @pytest.fixture(scope="module")
