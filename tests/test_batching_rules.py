@@ -13,7 +13,7 @@ from mars_jax.envs.base import GREEDY
 from mars_jax.envs.swarm import SwarmEnv
 from mars_jax.world import maps
 
-B = 40  # items: the walk's tiers run 40, 20, 10, 5, 2 (MIN_TIER 2); the planner's compact branch holds 5
+B = 40  # items: the walk's tiers run 40, 20, 10 (MIN_TIER 8); the planner's compact branch holds 5
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +56,20 @@ def test_batched_walk_equals_each_items_walk(mid_exploration, seed, count_own):
         one = single(*(x[i] for x in args))
         for name, got, want in zip(walking.Walk._fields, batched, one):
             np.testing.assert_array_equal(np.asarray(got[i]), np.asarray(want), err_msg=f"item {i}: {name}")
+
+
+def test_a_large_batch_walks_in_shorter_prefixes_to_the_same_maps(mid_exploration):
+    """A batch of ``LARGE_BATCH`` walks its longest walks in prefixes down to ``MIN_TIER_LARGE``
+    items: the 40 items plus 24 of them again walk as the 40 do (each item has its own maps)."""
+    env, states, plans = mid_exploration
+    args = walk_inputs(env, states, plans, np.random.default_rng(2))
+    extra = walking.LARGE_BATCH - B
+    large = tuple(jnp.concatenate([x, x[:extra]]) for x in args)
+    walk = jax.jit(jax.vmap(lambda *a: walking.walk(*a, env.cfg)))
+    small, big = walk(*args), walk(*large)
+    for name, got, want in zip(walking.Walk._fields, big, small):
+        np.testing.assert_array_equal(np.asarray(got[:B]), np.asarray(want), err_msg=name)
+        np.testing.assert_array_equal(np.asarray(got[B:]), np.asarray(want[:extra]), err_msg=name)
 
 
 @pytest.mark.parametrize("searching", [0, 3, 5, 6, B], ids=lambda n: f"{n}-searching")

@@ -54,9 +54,9 @@ def walk(
 
     Under ``jax.vmap`` a batching rule walks the whole batch at once without per-item selects
     of the maps (a vmapped ``while_loop`` would copy every map at every scan): the items are
-    sorted by their number of scans, and (in batches of ``MIN_TIERED_BATCH`` or more) after
-    each halving of the items still scanning the loop goes on over that shorter prefix only,
-    down to ``MIN_TIER`` items, so the batch does not pay its longest walk for
+    sorted by their number of scans, and after each halving of the items still scanning the
+    loop goes on over that shorter prefix only, down to ``MIN_TIER`` items (``MIN_TIER_LARGE``
+    in batches of ``LARGE_BATCH`` or more), so the batch does not pay its longest walk for
     every item. Scans patch the maps in place; no step touches a whole map.
     """
     stacked = agent is not None
@@ -73,14 +73,15 @@ def _walk_fn(cfg: EnvConfig, count_own: bool):
     return batching.whole_batch(lambda *args: _walk_batch(*args, cfg, count_own))
 
 
-# The walk's shortest item prefix (``walk``'s batching rule), and the smallest batch that is
-# split into prefixes at all (each prefix is a loop in the compiled program). Greedy-1 at 100x100
-# and 512 envs, against prefixes down to 8, interleaved (``env_throughput.py --baseline``, two
+# The walk's shortest item prefix (``walk``'s batching rule; each prefix is a loop in the compiled
+# program): 8 items, and 2 in batches of ``LARGE_BATCH`` or more. Greedy-1 at 100x100 and 512
+# envs, prefixes down to 2 against down to 8, interleaved (``env_throughput.py --baseline``, two
 # runs; AMD EPYC, 2 cores, 2026-12-21): floor plans 1.08 and 1.04x the decisions per second,
 # caves 1.04 and 1.05x, mazes 1.00 and 1.02x. A floor plan's longest walk of a round scans 47
-# times, a maze's 4.
-MIN_TIER = 2
-MIN_TIERED_BATCH = 16
+# times, a maze's 4. Smaller batches (the tests') keep the shorter program.
+MIN_TIER = 8
+MIN_TIER_LARGE = 2
+LARGE_BATCH = 64
 
 
 def _walk_batch(
@@ -155,8 +156,8 @@ def _walk_batch(
 
         return body
 
-    sizes = [b]
-    while b >= MIN_TIERED_BATCH and sizes[-1] // 2 >= MIN_TIER:
+    sizes, floor = [b], MIN_TIER_LARGE if b >= LARGE_BATCH else MIN_TIER
+    while sizes[-1] // 2 >= floor:
         sizes.append(sizes[-1] // 2)
     zero = jnp.zeros(b, jnp.int32)
     state = (jnp.int32(0), agent_map, scanned, swarm_map, zero, zero, zero)
