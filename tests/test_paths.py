@@ -161,6 +161,13 @@ def test_local_distances_equal_bfs_inside_the_box(mazes):
     for grid, s, o in zip(grids, src, out):
         box = np.asarray(maps.crop(jnp.asarray(grid == maps.FREE), jnp.asarray(s), size, False))
         np.testing.assert_array_equal(o, reference.bfs_distances(box, (size // 2, size // 2), bound))
+    # Boxes past the grid's edges and corners, and sources off the grid (nothing reachable).
+    free = np.ones((20, 20), bool)
+    for s in ([0, 19], [19, 0], [3, 3], [-1, 5], [5, 20], [-30, -30]):
+        o = np.asarray(paths.local_distances(jnp.asarray(free), jnp.array(s, jnp.int32), 11, 30))
+        box = np.asarray(maps.crop(jnp.asarray(free), jnp.array(s, jnp.int32), 11, False))
+        want = reference.bfs_distances(box, (5, 5), 30) if box[5, 5] else np.full((11, 11), -1)
+        np.testing.assert_array_equal(o, want)
 
 
 def partly_known_mazes(seed, size, loops, count, rng, most):

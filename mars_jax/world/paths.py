@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mars_jax.world import batching, packing
-from mars_jax.world.maps import crop
+from mars_jax.world.maps import sliced_crop
 
 UNREACHABLE = -1
 _ONES = np.uint32(0xFFFFFFFF)  # NumPy: a module constant must not start the JAX backend
@@ -210,8 +210,15 @@ def local_distances(free: jax.Array, source: jax.Array, size: int, max_dist: int
     where none of length <= max_dist exists (``max_dist`` and the box must keep path lengths
     within ``MAX_FIELD_DISTANCE``: ValueError otherwise). Cheap: the box, not the grid, sets the
     cost of each BFS pass.
+
+    The box is one slice of the padded grid (``maps.sliced_crop``): gathered cell by cell inside
+    this function, XLA fused the gather into the search's packing and the whole query took
+    1.3-1.5x as long (512 floor plans of 100x100, a 63-cell box; 2026-12-21).
     """
-    return _box_field(crop(free, source, size, False), _field_bound(size, max_dist))
+    h, w = free.shape
+    inside = (source[0] >= 0) & (source[0] < h) & (source[1] >= 0) & (source[1] < w)
+    box = sliced_crop(free, source, size, False) & inside  # a slice clamps a source off the grid
+    return _box_field(box, _field_bound(size, max_dist))
 
 
 def _box_field(box: jax.Array, bound: int) -> jax.Array:
