@@ -185,7 +185,9 @@ class ExplorationEnv(BaseEnv):
         feasible = plan.feasible[action]
         path, steps = planners.local_path(plan, plan.goal[action], cfg)
         steps = jnp.where(feasible, steps, 0)
-        walked = walking.walk(state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg)
+        walked = walking.walk(
+            state.truth, agent.map, agent.scanned, state.swarm_map, path, steps, cfg, one_map=True
+        )  # one agent: its map is U
         free_known = state.free_known + walked.new_free
         idle = feasible & (steps == 0)  # the goal is the agent's own cell: it does not move
         reward = rewards.training_move(feasible, idle, walked.new, steps, params)
@@ -215,7 +217,9 @@ class ExplorationEnv(BaseEnv):
         )
         steps = jnp.where(dead_end, steps, 0)
         w = move.walk
-        walked = walking.walk(state.truth, w.agent_map, w.scanned, w.swarm_map, path, steps, cfg)
+        walked = walking.walk(
+            state.truth, w.agent_map, w.scanned, w.swarm_map, path, steps, cfg, one_map=True
+        )
         return _Relocation(
             agent_map=walked.agent_map,
             scanned=walked.scanned,

@@ -93,7 +93,16 @@ class SwarmEnv(BaseEnv):
         # The agent's maps are walked in place in the swarm's stacks (none set back below).
         a = state.agents
         moved = walking.walk(
-            state.truth, a.map, a.scanned, state.swarm_map, path, steps, cfg, cfg.num_agents > 1, i
+            state.truth,
+            a.map,
+            a.scanned,
+            state.swarm_map,
+            path,
+            steps,
+            cfg,
+            cfg.num_agents > 1,
+            i,
+            one_map=cfg.num_agents == 1,  # one agent: its map is U
         )
         m = state.metrics
         walked = m.steps.at[i].add(steps)

@@ -37,6 +37,7 @@ def walk(
     cfg: EnvConfig,
     count_own: bool = False,
     agent: jax.Array | None = None,
+    one_map: bool = False,
 ) -> Walk:
     """Walk ``path[0..steps]`` scanning along the way (every ``cfg.scan_stride``-th cell and the
     last), merging each scan into the agent's map and the swarm map.
@@ -52,6 +53,10 @@ def walk(
     ``scanned`` are the stacks (the other agents' maps unchanged). A swarm's turn then writes
     no copy of the agent's maps back into its stacks.
 
+    ``one_map`` (static; one agent, whose map G_i is the swarm map U): the scans merge into U
+    only and the returned ``agent_map`` is a copy of it, one copy a walk instead of a second
+    merge at every scan (``agent_map`` must equal ``swarm_map``; ``count_own`` is moot).
+
     Under ``jax.vmap`` a batching rule walks the whole batch at once without per-item selects
     of the maps (a vmapped ``while_loop`` would copy every map at every scan): the items are
     sorted by their number of scans, and after each halving of the items still scanning the
@@ -64,13 +69,15 @@ def walk(
         agent_map, scanned, agent = agent_map[None], scanned[None], 0
     agent = jnp.asarray(agent, jnp.int32)
     args = (truth, agent_map, scanned, agent, swarm_map, path, jnp.asarray(steps, jnp.int32))
-    out = _walk_fn(cfg, count_own)(*args)
+    if one_map and agent_map.shape[0] != 1:
+        raise ValueError(f"walk: one_map is for one agent, got {agent_map.shape[0]} maps")
+    out = _walk_fn(cfg, count_own and not one_map, one_map)(*args)
     return out if stacked else out._replace(agent_map=out.agent_map[0], scanned=out.scanned[0])
 
 
 @functools.cache
-def _walk_fn(cfg: EnvConfig, count_own: bool):
-    return batching.whole_batch(lambda *args: _walk_batch(*args, cfg, count_own))
+def _walk_fn(cfg: EnvConfig, count_own: bool, one_map: bool):
+    return batching.whole_batch(lambda *args: _walk_batch(*args, cfg, count_own, one_map))
 
 
 # The walk's shortest item prefix (``walk``'s batching rule; each prefix is a loop in the compiled
@@ -85,7 +92,7 @@ LARGE_BATCH = 64
 
 
 def _walk_batch(
-    truth, agent_map, scanned, agent, swarm_map, path, steps, cfg: EnvConfig, count_own: bool
+    truth, agent_map, scanned, agent, swarm_map, path, steps, cfg: EnvConfig, count_own: bool, one_map: bool
 ) -> Walk:
     """``walk`` over a leading batch axis B (every argument batched; ``agent_map`` and
     ``scanned`` are stacks [B, k, L, L] of which agent ``agent`` int32[B] walks)."""
@@ -144,11 +151,12 @@ def _walk_batch(
             # Writing the merged window (read, then written: the write depends on the read) lets
             # XLA update the maps in place; a scatter-max beside a separate read copied them.
             swarm_map = _write(swarm_map, who[:, None], at, maps.merge(before, codes))
-            own_before = _read(agent_map, mine, at)
-            if count_own:
-                own = (codes != maps.UNKNOWN) & (own_before == maps.UNKNOWN)
-                new_own = new_own.at[who].add(jnp.sum(own, axis=(1, 2), dtype=jnp.int32))
-            agent_map = _write(agent_map, mine, at, maps.merge(own_before, codes))
+            if not one_map:
+                own_before = _read(agent_map, mine, at)
+                if count_own:
+                    own = (codes != maps.UNKNOWN) & (own_before == maps.UNKNOWN)
+                    new_own = new_own.at[who].add(jnp.sum(own, axis=(1, 2), dtype=jnp.int32))
+                agent_map = _write(agent_map, mine, at, maps.merge(own_before, codes))
             h = scanned.shape[2]  # a row past the grid: dropped (items done scanning)
             row = jnp.where(active, cell[:, 0], h)
             scanned = scanned.at[who, agent[who], row, cell[:, 1]].set(1, mode="drop")
@@ -167,6 +175,8 @@ def _walk_batch(
         end = desc[sizes[t + 1]] if t + 1 < len(sizes) else desc[0]
         state = jax.lax.while_loop(lambda s, end=end: s[0] < end, scan(m), state)
     _, agent_map, scanned, swarm_map, new, new_free, new_own = state
+    if one_map:
+        agent_map = swarm_map[:, None]
     # Every scan marked its cell in ``scanned``; the stops skipped were marked already.
     return Walk(agent_map, scanned, swarm_map, new, new_free, new_own if count_own else new)
 
