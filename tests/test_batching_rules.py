@@ -60,9 +60,12 @@ def test_batched_walk_equals_each_items_walk(mid_exploration, seed, count_own):
 
 def test_a_large_batch_walks_in_shorter_prefixes_to_the_same_maps(mid_exploration):
     """A batch of ``LARGE_BATCH`` walks its longest walks in prefixes down to ``MIN_TIER_LARGE``
-    items: the 40 items plus 24 of them again walk as the 40 do (each item has its own maps)."""
+    items: the 40 items plus 24 of them again walk as the 40 do (each item has its own maps).
+    With ``one_map`` (one agent, whose map is the swarm map, as here) the walk merges into the
+    swarm map only and hands back a copy of it as the agent's map: the same result."""
     env, states, plans = mid_exploration
     args = walk_inputs(env, states, plans, np.random.default_rng(2))
+    np.testing.assert_array_equal(np.asarray(args[1]), np.asarray(args[3]))  # G_1 is U
     extra = walking.LARGE_BATCH - B
     large = tuple(jnp.concatenate([x, x[:extra]]) for x in args)
     walk = jax.jit(jax.vmap(lambda *a: walking.walk(*a, env.cfg)))
@@ -70,6 +73,23 @@ def test_a_large_batch_walks_in_shorter_prefixes_to_the_same_maps(mid_exploratio
     for name, got, want in zip(walking.Walk._fields, big, small):
         np.testing.assert_array_equal(np.asarray(got[:B]), np.asarray(want), err_msg=name)
         np.testing.assert_array_equal(np.asarray(got[B:]), np.asarray(want[:extra]), err_msg=name)
+    one_map = jax.jit(jax.vmap(lambda *a: walking.walk(*a, env.cfg, one_map=True)))(*large)
+    assert int(np.asarray(big.new).sum()) > 0
+    for name, got, want in zip(walking.Walk._fields, one_map, big):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want), err_msg=f"one_map: {name}")
+    stack = jnp.stack([args[1][0], args[1][0]])
+    with pytest.raises(ValueError, match="one_map is for one agent, got 2 maps"):
+        walking.walk(
+            *(x[0] for x in args[:1]),
+            stack,
+            jnp.stack([args[2][0]] * 2),
+            args[3][0],
+            args[4][0],
+            args[5][0],
+            env.cfg,
+            agent=0,
+            one_map=True,
+        )
 
 
 @pytest.mark.parametrize("searching", [0, 3, 5, 6, B], ids=lambda n: f"{n}-searching")
@@ -118,6 +138,30 @@ def test_where_needed_with_unbatched_arguments(needing):
         -1.0,
     )
     np.testing.assert_array_equal(np.asarray(out), want)
+
+
+def test_where_needed_fine_branch_in_a_large_batch():
+    """With ``fine`` a batch of ``FINE_BATCH`` (256) has gathered branches of 8 and 32 items:
+    each needing count (none, a few, 8 exactly, one over, 32 exactly, one over) gets exactly
+    the per-item results, with and without item 0 (the unused slots point there)."""
+    from mars_jax.world import batching
+
+    n = batching.FINE_BATCH
+    fine, coarse = n // batching.FINE_FRACTION, n // batching.COMPACT_FRACTION
+    x = jnp.arange(n, dtype=jnp.float32)
+    fn = lambda v: jnp.stack([v * 2.0, v + 1.0])  # noqa: E731
+    rule = jax.jit(jax.vmap(lambda nd, f, v: batching.where_needed(fn, nd, f, v, fine=True)))
+    rng = np.random.default_rng(0)
+    for count in (0, 3, fine, fine + 1, coarse, coarse + 1, n):
+        for with_zero in (False, True):
+            picked = rng.choice(np.arange(1, n), count, replace=False) if count < n else np.arange(n)
+            if with_zero and count and count < n:
+                picked[0] = 0
+            need = np.zeros(n, bool)
+            need[picked] = True
+            out = np.asarray(rule(jnp.asarray(need), -jnp.ones((n, 2)), x))
+            want = np.where(need[:, None], np.stack([np.arange(n) * 2.0, np.arange(n) + 1.0], 1), -1.0)
+            np.testing.assert_array_equal(out, want, err_msg=f"{count} needing")
 
 
 @pytest.mark.parametrize("stride", [1, 3, 4])

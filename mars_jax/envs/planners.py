@@ -85,7 +85,8 @@ def greedy_global(grid: jax.Array, pos: jax.Array, cfg: EnvConfig):
     Returns (path int32[max_path + 1, 2], steps int32, found bool). A path longer than
     ``cfg.max_path`` is cut there: the agent walks that far and plans again. A ``pos`` off the
     grid (-1) asks for no search: (``pos`` repeated, 0, False). Under ``jax.vmap`` only the
-    items that search pay for the search (``batching.where_needed``): dead ends are rare.
+    items that search pay for the search (``batching.where_needed``, with its fine branch in
+    large batches): dead ends are rare.
     """
     pos = jnp.asarray(pos, jnp.int32)
 
@@ -97,7 +98,7 @@ def greedy_global(grid: jax.Array, pos: jax.Array, cfg: EnvConfig):
         return path, jnp.where(found, jnp.minimum(length, cfg.max_path), 0), found
 
     idle = (jnp.broadcast_to(pos, (cfg.max_path + 1, 2)), jnp.int32(0), jnp.bool_(False))
-    return batching.where_needed(search, jnp.all(pos >= 0), idle, grid, pos)
+    return batching.where_needed(search, jnp.all(pos >= 0), idle, grid, pos, fine=True)
 
 
 def replan(need: jax.Array, grid: jax.Array, pos: jax.Array, plan: LocalPlan, cfg: EnvConfig) -> LocalPlan:

@@ -22,6 +22,12 @@ COMPACT_FRACTION = 8  # the gathered branch holds batch // 8 items (at least 1)
 # Tracing and compiling the trainer at 4 envs on 15x15 mazes: 24.0 and 25.0 s with it, 18.7 and
 # 18.1 s without (StableHLO 17,387 lines against 12,539; AMD EPYC, 2 cores, 2026-12-21).
 MIN_GATHER_BATCH = 16
+# ``where_needed(..., fine=True)`` adds a smaller gathered branch of batch // 32 items in batches
+# of 256 or more (``FINE_BATCH``), for a rare and costly ``fn``: the global planner, which in a
+# round of 512 floor plans searches for about 9 agents. Seven searches of 100x100 floor plans
+# in a branch of 16 took 1.46 ms against 4.68 ms in one of 64 (AMD EPYC, 2 cores, 2026-12-21).
+FINE_FRACTION = 32
+FINE_BATCH = 256
 
 
 def broadcast_unbatched(axis_size: int, in_batched, *args: Any) -> list[Any]:
@@ -51,11 +57,15 @@ def whole_batch(core: Callable[..., Any]) -> Callable[..., Any]:
     return single
 
 
-def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: Any) -> Any:
+def where_needed(
+    fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: Any, fine: bool = False
+) -> Any:
     """``fn(*args)`` where ``need`` (bool), else ``fallback`` (a pytree shaped as ``fn``'s result).
 
     Unbatched it computes ``fn`` and selects. Under ``jax.vmap`` only the items whose ``need``
     is True pay for ``fn`` (see the module docstring); ``fn`` must be a per-item function.
+    ``fine`` (static) adds a gathered branch of batch // ``FINE_FRACTION`` items in batches of
+    ``FINE_BATCH`` or more (one more copy of ``fn`` in the program).
     """
 
     @jax.custom_batching.custom_vmap
@@ -68,7 +78,9 @@ def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: 
         need, fallback = broadcast_unbatched(axis_size, in_batched[:2], need, fallback)
         leaves, treedef = jax.tree_util.tree_flatten(tuple(args))
         batched = jax.tree_util.tree_leaves(tuple(in_batched[2:]))
-        cap = max(1, axis_size // COMPACT_FRACTION)
+        caps = [max(1, axis_size // COMPACT_FRACTION)]
+        if fine and axis_size >= FINE_BATCH:
+            caps.insert(0, axis_size // FINE_FRACTION)
         count = jnp.sum(need)
 
         def call(rows: jax.Array | None, size: int):
@@ -80,7 +92,7 @@ def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: 
             per_item = lambda *xs: fn(*jax.tree_util.tree_unflatten(treedef, xs))  # noqa: E731
             return jax.vmap(per_item, in_axes=[0 if b else None for b in batched])(*picked)
 
-        def gathered():
+        def gathered(cap: int):
             idx = jnp.nonzero(need, size=cap, fill_value=0)[0]
             used = jnp.arange(cap) < count
             out = call(idx, cap)
@@ -95,8 +107,10 @@ def where_needed(fn: Callable[..., Any], need: jax.Array, fallback: Any, *args: 
         if axis_size < MIN_GATHER_BATCH:
             out = jax.lax.cond(count == 0, lambda: fallback, everyone)
         else:
-            branch = jnp.where(count == 0, 0, jnp.where(count <= cap, 1, 2))
-            out = jax.lax.switch(branch, [lambda: fallback, gathered, everyone])
+            # 0: nobody; 1..len(caps): the smallest gathered branch that holds them; then everyone
+            branch = jnp.where(count == 0, 0, 1 + sum((count > c).astype(jnp.int32) for c in caps))
+            gathers = [lambda c=c: gathered(c) for c in caps]
+            out = jax.lax.switch(branch, [lambda: fallback, *gathers, everyone])
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return single(need, fallback, *args)
