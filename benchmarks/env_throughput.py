@@ -9,7 +9,8 @@ call (compilation excluded), median of repeats. Reference: ``mars_jax.testing.re
 on the first mazes of the same batch, the same rounds. Decisions are counted from the agents'
 metrics (an agent that has finished its maze stops deciding). JSON to benchmarks/results/.
 ``--worlds`` times each world family (``mars_jax.world.worlds``) and reports its rate beside the
-maze's at the same size, agents and envs (``vs_maze``).
+maze's at the same size, agents and envs (``vs_maze``); all worlds of a row are timed in one
+alternation, call by call, so that the ratio does not depend on the machine's drift.
 
 ``--baseline REV`` also builds the same rounds with git revision REV's ``mars_jax`` (exported
 with ``git archive`` and imported beside this tree's in this process), on the same mazes, and
@@ -76,24 +77,32 @@ def round_runner(lib: dict, size: int, k: int, num_envs: int, rounds: int, seed:
     return run, states
 
 
-def jax_rates(
-    libs: dict, size: int, k: int, num_envs: int, rounds: int, repeats: int, seed: int, world: str = "maze"
-) -> dict:
-    """Each library's greedy rounds on the same fresh mazes, timed in alternation call by call:
-    {name: (decisions/s from the median time, [seconds per call], states)}. The libraries
-    should make the same decisions (a warning says where they do not: they do other work)."""
-    built = {name: round_runner(lib, size, k, num_envs, rounds, seed, world) for name, lib in libs.items()}
-    times = {name: [] for name in built}
+def jax_rates(entries: dict, size: int, k: int, num_envs: int, rounds: int, repeats: int, seed: int) -> dict:
+    """The greedy rounds of every entry ({key: (library, world)}) on fresh worlds, timed in
+    alternation call by call, so that the machine's drift falls on every entry alike:
+    {key: (decisions/s from the median time, [seconds per call], states, decisions)}. Entries of
+    the same world play the same worlds and should make the same decisions (a warning says
+    where they do not: they do other work)."""
+    built = {
+        key: round_runner(lib, size, k, num_envs, rounds, seed, world)
+        for key, (lib, world) in entries.items()
+    }
+    times = {key: [] for key in built}
     decisions = {}
     for _ in range(repeats):
-        for name, (run, states) in built.items():
+        for key, (run, states) in built.items():
             start = time.perf_counter()
             out = jax.block_until_ready(run(states))
-            times[name].append(time.perf_counter() - start)
-            decisions[name] = int(out.metrics.decisions.sum() - states.metrics.decisions.sum())
-    if len(set(decisions.values())) > 1:  # a revision that plays otherwise does other work
-        print(f"  warning: the revisions make different decisions: {decisions}", flush=True)
-    return {name: (decisions[name] / statistics.median(ts), ts, built[name][1]) for name, ts in times.items()}
+            times[key].append(time.perf_counter() - start)
+            decisions[key] = int(out.metrics.decisions.sum() - states.metrics.decisions.sum())
+    for world in {w for _, w in entries.values()}:
+        made = {key: d for key, d in decisions.items() if entries[key][1] == world}
+        if len(set(made.values())) > 1:  # a revision that plays otherwise does other work
+            print(f"  warning: the revisions make different decisions in {world}: {made}", flush=True)
+    return {
+        key: (decisions[key] / statistics.median(ts), ts, built[key][1], decisions[key])
+        for key, ts in times.items()
+    }
 
 
 def reference_rate(states, k: int, rounds: int, count: int) -> float:
@@ -199,8 +208,10 @@ def check_args(args: argparse.Namespace) -> tuple[list[int], list[int], list[int
 def grid_row(
     size: int, k: int, n: int, rates: dict, ref_rate: float, baseline: str | None, world: str = "maze"
 ) -> dict:
-    """One row of the grid from ``jax_rates``'s ``rates`` and the reference's rate."""
-    rate, ours, _ = rates["this"]
+    """One row of the grid from ``jax_rates``'s ``rates`` (keyed by (world, library)) and the
+    reference's rate. Beside the maze (timed in the same alternation): ``vs_maze``, this world's
+    decisions per second over the maze's, from the median of the per-call time ratios."""
+    rate, ours, _, made = rates[(world, "this")]
     row = dict(
         world=world,
         size=size,
@@ -210,14 +221,17 @@ def grid_row(
         reference_dps=ref_rate,
         speedup=rate / ref_rate if ref_rate else float("nan"),
     )
-    if baseline and baseline in rates:
-        theirs = rates[baseline][1]
+    if baseline and (world, baseline) in rates:
+        theirs = rates[(world, baseline)][1]
         row.update(
             baseline=baseline,
-            baseline_dps=rates[baseline][0],
+            baseline_dps=rates[(world, baseline)][0],
             # this tree's rate over REV's: the median of the per-pair time ratios REV / this
             vs_baseline=paired_ratio(theirs, ours),
         )
+    if world != "maze" and ("maze", "this") in rates:
+        _, maze_times, _, maze_made = rates[("maze", "this")]
+        row["vs_maze"] = made / maze_made * paired_ratio(maze_times, ours) if maze_made else float("nan")
     return row
 
 
@@ -243,34 +257,33 @@ def has_worlds(lib: dict) -> bool:
 def measure_grid(
     args: argparse.Namespace, libs: dict, info: dict, sizes: list[int], nums: list[int], ks: list[int]
 ) -> list[dict]:
-    """Every (world, size, agents, num_envs) row, the JSON written after each (an interrupted run
-    keeps what it measured); the reference is timed once per (world, size, agents), on the first
-    batch."""
+    """Every (world, size, agents, num_envs) row, the JSON written after each (size, agents,
+    num_envs) (an interrupted run keeps what it measured). Every world and revision of a
+    (size, agents, num_envs) is timed in one alternation; the reference is timed once per
+    (world, size, agents), on the first batch."""
     rows = []
-    for world, size, k in itertools.product(args.world_list, sizes, ks):
-        ref_rate = None
-        # a revision older than the worlds times the mazes only
-        world_libs = {name: lib for name, lib in libs.items() if world == "maze" or has_worlds(lib)}
+    for size, k in itertools.product(sizes, ks):
+        ref_rates = {}
         for n in nums:
-            rates = jax_rates(world_libs, size, k, n, args.rounds, args.repeats, args.seed, world)
-            states = rates["this"][2]
-            if ref_rate is None:
-                count = min(args.reference_mazes, n)
-                ref_rate = reference_rate(states, k, args.rounds, count)
-            row = grid_row(size, k, n, rates, ref_rate, args.baseline, world)
-            same = [
-                r
-                for r in rows
-                if r["world"] == "maze" and (r["size"], r["agents"], r["num_envs"]) == (size, k, n)
-            ]
-            if world != "maze" and same:
-                row["vs_maze"] = row["jax_dps"] / same[0]["jax_dps"] if same[0]["jax_dps"] else float("nan")
-            rows.append(row)
-            # Written after every row: an interrupted run keeps what it measured.
+            # a revision older than the worlds times the mazes only
+            entries = {
+                (world, name): (lib, world)
+                for world in args.world_list
+                for name, lib in libs.items()
+                if world == "maze" or has_worlds(lib)
+            }
+            rates = jax_rates(entries, size, k, n, args.rounds, args.repeats, args.seed)
+            for world in args.world_list:
+                if world not in ref_rates:
+                    states = rates[(world, "this")][2]
+                    count = min(args.reference_mazes, n)
+                    ref_rates[world] = reference_rate(states, k, args.rounds, count)
+                row = grid_row(size, k, n, rates, ref_rates[world], args.baseline, world)
+                rows.append(row)
+                print_row(row, args.baseline)
             write_json(
                 args.out, {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
             )
-            print_row(row, args.baseline)
     return rows
 
 
