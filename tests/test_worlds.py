@@ -204,7 +204,7 @@ def test_config_keys_reach_the_env_and_its_params(tmp_path):
         (dict(world="bank"), "world 'bank' explores the user's maps"),
         (dict(maps=str(tmp_path / "m.npy")), "read by world 'bank' only"),
         (dict(world="room"), "did you mean 'rooms'"),
-        (dict(world="rooms", open_plan=2.0), r"open_plan must be a number in \[0.0, 1.0\]"),
+        (dict(world="rooms", open_plan=2.0), r"open_plan must be a number in \[0, 1\]"),
     ]:
         with pytest.raises(ValueError, match=message):
             check_config(DQNConfig(**bad))

@@ -20,7 +20,7 @@ from mars_jax.envs import observations
 from mars_jax.envs.types import EnvConfig, EnvParams
 from mars_jax.infra.cli import UsageError
 from mars_jax.learn import networks
-from mars_jax.world import bank
+from mars_jax.world import bank, settings
 from mars_jax.world.maze import MIN_SIZE
 
 # The run's keys that are EnvConfig and EnvParams fields (``DQNConfig.env_config`` / ``env_params``).
@@ -246,11 +246,9 @@ def _check_numbers(c: DQNConfig) -> None:
             raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
     if not isinstance(c.size, int) or c.size < MIN_SIZE:
         raise ValueError(f"size must be an integer >= {MIN_SIZE}, got {c.size!r}")
+    for name in settings.SHARES:  # the worlds' shares: the generators' own check
+        settings.check_share(getattr(c, name), name)
     ranges = {
-        "loop_fraction": (0.0, 1.0),
-        "extra_doors": (0.0, 1.0),
-        "open_plan": (0.0, 1.0),
-        "cave_fill": (0.0, 1.0),
         "coverage": (0.0, 1.0),
         "gamma": (0.0, 1.0),
         "tau": (0.0, 1.0),
