@@ -12,7 +12,7 @@ starts (eval.py's test worlds: ``fold_in(key(seed), size)``, 40 x size rounds, c
   feasible clusters), rl-1 (the shipped single-agent model, trained on mazes);
 - five agents: greedy-5, coord-greedy-5 and MARS-5 (the shipped swarm model, trained on mazes);
 - the clairvoyant teachers, on the first ``--teacher-episodes`` worlds of their own batch at the
-  ``--teacher-sizes`` (they cost about a thousand times the rule): oracle-1 (each decision tries
+  ``--teacher-sizes`` (they cost 40-300 times the rule): oracle-1 (each decision tries
   the ``--m`` nearest frontier clusters, each followed by greedy-1 to the end of the true world)
   and oracle-5 (the swarm teacher, one agent at a time, objective ``both``), each beside greedy
   on the same worlds.
