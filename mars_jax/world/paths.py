@@ -217,8 +217,10 @@ def local_distances(free: jax.Array, source: jax.Array, size: int, max_dist: int
     """
     h, w = free.shape
     inside = (source[0] >= 0) & (source[0] < h) & (source[1] >= 0) & (source[1] < w)
-    box = sliced_crop(free, source, size, False) & inside  # a slice clamps a source off the grid
-    return _box_field(box, _field_bound(size, max_dist))
+    field = _box_field(sliced_crop(free, source, size, False), _field_bound(size, max_dist))
+    # A slice clamps a source off the grid: nothing is reachable from there. (Masking the box
+    # instead cost more than the search: XLA fused the mask into the packing.)
+    return jnp.where(inside, field, jnp.asarray(UNREACHABLE, FIELD_DTYPE))
 
 
 def _box_field(box: jax.Array, bound: int) -> jax.Array:
