@@ -117,9 +117,9 @@ def reference_rate(states, k: int, rounds: int, count: int) -> float:
     return total_decisions / total_time
 
 
-def profile_step(size: int, num_envs: int, warm_rounds: int = 20, world: str = "maze") -> list[dict]:
-    """Where a greedy-1 round's time goes in ``world``: each part of a decision timed alone, batched."""
-    from benchmarks.common import time_jax
+def profile_parts(size: int, num_envs: int, warm_rounds: int = 20, world: str = "maze") -> tuple[dict, str]:
+    """({part: call} of a greedy-1 round in ``world``, each part of a decision alone, batched,
+    compiled and warmed up; the local moves' steps, mean / max)."""
     from mars_jax.envs import planners, walking
 
     env = SwarmEnv(size=size, num_agents=1, world=world)
@@ -135,32 +135,46 @@ def profile_step(size: int, num_envs: int, warm_rounds: int = 20, world: str = "
     path_fn = jax.jit(jax.vmap(lambda pl, goal: planners.local_path(pl, goal, cfg)))
     path, steps = path_fn(plan, plan.greedy_goal)
     global_fn = jax.jit(jax.vmap(lambda g, p: planners.greedy_global(g, p, cfg)))
-    walk_fn = jax.jit(jax.vmap(lambda t, g, s, u, pa, st: walking.walk(t, g, s, u, pa, st, cfg)))
-    parts = [
-        ("whole round (greedy-1)", lambda: play(states, greedy, params)),
-        ("local plan (box BFS, clusters)", lambda: plan_fn(grid, pos)),
-        ("local path (trace back)", lambda: path_fn(plan, plan.greedy_goal)),
-        ("global planner, no agent at a dead end", lambda: global_fn(grid, jnp.full_like(pos, -1))),
-        ("global planner, every agent", lambda: global_fn(grid, pos)),
-        (
-            "walk + scans (greedy local move)",
-            lambda: walk_fn(states.truth, grid, scanned, states.swarm_map, path, steps),
-        ),
-    ]
-    rows = [
-        dict(part=name, world=world, size=size, num_envs=num_envs, ms=time_jax(fn) * 1e3)
-        for name, fn in parts
-    ]
-    rows.append(
-        dict(
-            part="local move steps: mean / max",
-            world=world,
-            size=size,
-            num_envs=num_envs,
-            ms=None,
-            note=f"{float(steps.mean()):.1f} / {int(steps.max())}",
-        )
+    dead_ends = jnp.where(plan.dead_end[:, None], pos, -1)
+    walk_fn = jax.jit(
+        jax.vmap(lambda t, g, s, u, pa, st: walking.walk(t, g, s, u, pa, st, cfg, one_map=True))
     )
+    parts = {
+        "whole round (greedy-1)": lambda: play(states, greedy, params),
+        "local plan (lattice in mazes, box BFS elsewhere)": lambda: plan_fn(grid, pos),
+        "local path (trace back)": lambda: path_fn(plan, plan.greedy_goal),
+        f"global planner, the round's dead ends ({int(plan.dead_end.sum())})": lambda: global_fn(
+            grid, dead_ends
+        ),
+        "global planner, every agent": lambda: global_fn(grid, pos),
+        "walk + scans (greedy local move)": lambda: walk_fn(
+            states.truth, grid, scanned, states.swarm_map, path, steps
+        ),
+    }
+    for call in parts.values():
+        jax.block_until_ready(call())
+    return parts, f"{float(steps.mean()):.1f} / {int(steps.max())}"
+
+
+def profile_step(size: int, num_envs: int, worlds_: list[str], repeats: int = 7) -> list[dict]:
+    """Where a greedy-1 round's time goes in each world: the parts of ``profile_parts``, every
+    world's timed in one alternation (so that the machine's drift falls on all alike), the
+    median ms of ``repeats`` calls each."""
+    built = {w: profile_parts(size, num_envs, world=w) for w in worlds_}
+    times = {(w, name): [] for w, (parts, _) in built.items() for name in parts}
+    for _ in range(repeats):
+        for (w, name), ts in times.items():
+            start = time.perf_counter()
+            jax.block_until_ready(built[w][0][name]())
+            ts.append(time.perf_counter() - start)
+    rows = [
+        dict(part=name, world=w, size=size, num_envs=num_envs, ms=statistics.median(ts) * 1e3)
+        for (w, name), ts in times.items()
+    ]
+    rows += [
+        dict(part="local move steps: mean / max", world=w, size=size, num_envs=num_envs, ms=None, note=steps)
+        for w, (_, steps) in built.items()
+    ]
     return rows
 
 
@@ -321,11 +335,7 @@ def main(argv=None) -> int:
     print_grid(rows, args.baseline)
     payload = {"benchmark": "env_throughput", "machine": info, "args": vars(args), "rows": rows}
     if args.profile:
-        payload["profile"] = [
-            row
-            for world in args.world_list
-            for row in profile_step(args.profile_size, args.profile_envs, world=world)
-        ]
+        payload["profile"] = profile_step(args.profile_size, args.profile_envs, args.world_list)
         print(f"\nwhere a greedy-1 round goes (L={args.profile_size}, {args.profile_envs} envs):")
         cols = [("world", "world"), ("part", "part"), ("ms", "ms per batch"), ("note", "")]
         print(markdown_table(payload["profile"], cols))

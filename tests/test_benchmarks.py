@@ -44,10 +44,15 @@ def test_env_throughput_benchmark_writes_json(tmp_path):
     # --worlds: each world family's rate beside the maze's, and beside the revision's
     worlds = ["--sizes", "31", "--num-envs", "2", "--agents", "1", "--rounds", "2", "--repeats", "1"]
     worlds += ["--reference-mazes", "1", "--worlds", "maze,caves", "--baseline", "HEAD"]
+    worlds += ["--profile", "--profile-size", "31", "--profile-envs", "2"]  # the parts, per world
     assert env_throughput.main([*worlds, "--out", str(out)]) == 0
-    rows = json.loads(out.read_text())["rows"]
+    payload = json.loads(out.read_text())
+    rows = payload["rows"]
     assert [r["world"] for r in rows] == ["maze", "caves"] and rows[1]["vs_maze"] > 0
     assert rows[1]["baseline_dps"] > 0 and rows[1]["vs_baseline"] > 0
+    parts = {(r["world"], r["part"]): r for r in payload["profile"]}
+    assert parts[("caves", "whole round (greedy-1)")]["ms"] > 0
+    assert parts[("maze", "walk + scans (greedy local move)")]["ms"] > 0
     assert env_throughput.main(["--sizes", "abc", "--out", str(tmp_path / "x.json")]) == 2
     assert env_throughput.main(["--worlds", "bank", "--out", str(tmp_path / "x.json")]) == 2
     bad = env_throughput.main(["--baseline", "no-such-revision", "--out", str(tmp_path / "y.json")])
