@@ -276,16 +276,16 @@ def measure_grid(
     (size, agents, num_envs) is timed in one alternation; the reference is timed once per
     (world, size, agents), on the first batch."""
     rows = []
+    # a revision older than the worlds times the mazes only
+    entries = {
+        (world, name): (lib, world)
+        for world in args.world_list
+        for name, lib in libs.items()
+        if world == "maze" or has_worlds(lib)
+    }
     for size, k in itertools.product(sizes, ks):
         ref_rates = {}
         for n in nums:
-            # a revision older than the worlds times the mazes only
-            entries = {
-                (world, name): (lib, world)
-                for world in args.world_list
-                for name, lib in libs.items()
-                if world == "maze" or has_worlds(lib)
-            }
             rates = jax_rates(entries, size, k, n, args.rounds, args.repeats, args.seed)
             for world in args.world_list:
                 if world not in ref_rates:
