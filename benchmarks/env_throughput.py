@@ -46,7 +46,7 @@ from mars_jax.envs import rollout  # noqa: E402
 from mars_jax.envs.base import GREEDY  # noqa: E402
 from mars_jax.envs.swarm import SwarmEnv  # noqa: E402
 from mars_jax.infra.cli import int_list  # noqa: E402
-from mars_jax.world import maze, worlds  # noqa: E402
+from mars_jax.world import maps, maze, worlds  # noqa: E402
 
 MODULES = {
     "base": "envs.base",
@@ -80,7 +80,8 @@ def round_runner(lib: dict, size: int, k: int, num_envs: int, rounds: int, seed:
 def jax_rates(entries: dict, size: int, k: int, num_envs: int, rounds: int, repeats: int, seed: int) -> dict:
     """The greedy rounds of every entry ({key: (library, world)}) on fresh worlds, timed in
     alternation call by call, so that the machine's drift falls on every entry alike:
-    {key: (decisions/s from the median time, [seconds per call], states, decisions)}. Entries of
+    {key: (decisions/s from the median time, [seconds per call], states, decisions, cells the
+    swarm maps came to know)}. Entries of
     the same world play the same worlds and should make the same decisions (a warning says
     where they do not: they do other work)."""
     built = {
@@ -88,19 +89,21 @@ def jax_rates(entries: dict, size: int, k: int, num_envs: int, rounds: int, repe
         for key, (lib, world) in entries.items()
     }
     times = {key: [] for key in built}
-    decisions = {}
+    decisions, known = {}, {}
     for _ in range(repeats):
         for key, (run, states) in built.items():
             start = time.perf_counter()
             out = jax.block_until_ready(run(states))
             times[key].append(time.perf_counter() - start)
             decisions[key] = int(out.metrics.decisions.sum() - states.metrics.decisions.sum())
+            gained = jnp.sum(out.swarm_map != maps.UNKNOWN) - jnp.sum(states.swarm_map != maps.UNKNOWN)
+            known[key] = int(gained)
     for world in {w for _, w in entries.values()}:
         made = {key: d for key, d in decisions.items() if entries[key][1] == world}
         if len(set(made.values())) > 1:  # a revision that plays otherwise does other work
             print(f"  warning: the revisions make different decisions in {world}: {made}", flush=True)
     return {
-        key: (decisions[key] / statistics.median(ts), ts, built[key][1], decisions[key])
+        key: (decisions[key] / statistics.median(ts), ts, built[key][1], decisions[key], known[key])
         for key, ts in times.items()
     }
 
@@ -225,7 +228,7 @@ def grid_row(
     """One row of the grid from ``jax_rates``'s ``rates`` (keyed by (world, library)) and the
     reference's rate. Beside the maze (timed in the same alternation): ``vs_maze``, this world's
     decisions per second over the maze's, from the median of the per-call time ratios."""
-    rate, ours, _, made = rates[(world, "this")]
+    rate, ours, _, made, known = rates[(world, "this")]
     row = dict(
         world=world,
         size=size,
@@ -234,6 +237,7 @@ def grid_row(
         jax_dps=rate,
         reference_dps=ref_rate,
         speedup=rate / ref_rate if ref_rate else float("nan"),
+        cells_per_decision=known / made if made else float("nan"),
     )
     if baseline and (world, baseline) in rates:
         theirs = rates[(world, baseline)][1]
@@ -244,8 +248,11 @@ def grid_row(
             vs_baseline=paired_ratio(theirs, ours),
         )
     if world != "maze" and ("maze", "this") in rates:
-        _, maze_times, _, maze_made = rates[("maze", "this")]
+        _, maze_times, _, maze_made, maze_known = rates[("maze", "this")]
         row["vs_maze"] = made / maze_made * paired_ratio(maze_times, ours) if maze_made else float("nan")
+        # the same per cell the swarm map came to know (what the decisions explored)
+        per_cell = known / maze_known if maze_known else float("nan")
+        row["vs_maze_per_cell"] = per_cell * paired_ratio(maze_times, ours)
     return row
 
 
@@ -311,9 +318,10 @@ def print_grid(rows: list[dict], baseline: str | None) -> None:
         ("jax_dps", "JAX decisions/s"),
         ("reference_dps", "reference decisions/s"),
         ("speedup", "speed-up"),
+        ("cells_per_decision", "cells known per decision"),
     ]
     if any("vs_maze" in r for r in rows):
-        cols.append(("vs_maze", "vs the maze"))
+        cols += [("vs_maze", "vs the maze"), ("vs_maze_per_cell", "vs the maze per cell known")]
     if baseline:
         cols += [("baseline_dps", f"{baseline} decisions/s"), ("vs_baseline", f"vs {baseline}")]
     print()

@@ -49,6 +49,9 @@ def test_env_throughput_benchmark_writes_json(tmp_path):
     payload = json.loads(out.read_text())
     rows = payload["rows"]
     assert [r["world"] for r in rows] == ["maze", "caves"] and rows[1]["vs_maze"] > 0
+    # per cell made known: the per-decision ratio scaled by the cells each decision explored
+    per_cell = rows[1]["vs_maze"] * rows[1]["cells_per_decision"] / rows[0]["cells_per_decision"]
+    assert rows[0]["cells_per_decision"] > 0 and rows[1]["vs_maze_per_cell"] == pytest.approx(per_cell)
     assert rows[1]["baseline_dps"] > 0 and rows[1]["vs_baseline"] > 0
     parts = {(r["world"], r["part"]): r for r in payload["profile"]}
     assert parts[("caves", "whole round (greedy-1)")]["ms"] > 0
