@@ -15,7 +15,8 @@ jitted programs and the state donated as in training:
 - "collect": the same iteration without its gradient steps;
 - "learn": one gradient step, (iteration - collect) / grad_steps_per_iter;
 - the Q-networks side by side (the paper's CNN at two widths, the cluster-aligned network on a
-  map and on features): forward at num_envs, gradient at the batch size;
+  map and on features, the wavefront network on a map): forward at num_envs, gradient at the
+  batch size;
 - the paper's CNN alone, for each implementation (im2col + matmul vs XLA's convolution) and
   dtype, with FLOP rates from XLA's cost analysis.
 ``--baseline REV`` also builds the trainer of git revision REV's ``mars_jax`` (exported by
@@ -116,6 +117,7 @@ NETWORKS = (
     ("paper CNN (64, 64), map", {"q_network": "cnn", "observation": "map", "features": (64, 64)}),
     ("cluster, map", {"q_network": "cluster", "observation": "map"}),
     ("cluster, features", {"q_network": "cluster", "observation": "features"}),
+    ("wavefront (32 iterations), map", {"q_network": "wavefront", "observation": "map"}),
 )
 
 

@@ -619,3 +619,91 @@ def test_iteration_weighs_the_demonstrations_by_the_schedule_at_its_transitions(
     assert float(early["demo_loss"]) == float(late["demo_loss"])
     gap = float(early["loss"] - late["loss"])
     assert gap == pytest.approx(1.5 * float(late["demo_loss"]), rel=1e-5)
+
+
+def test_wavefront_grows_the_step_to_the_bfs_path_length():
+    """``networks.wavefront`` with a 0/1 gate: step^d, d the path length from the centre through
+    gated cells (a plain deque BFS), for cells within the iterations; 0 beyond and where walled."""
+    from mars_jax.testing import reference
+
+    rng = np.random.default_rng(0)
+    free = rng.random((4, 15, 15)) < 0.7
+    free[:, 7, 7] = True
+    v = np.asarray(networks.wavefront(jnp.asarray(free, jnp.float32), jnp.full(4, 0.9), 12))
+    for b in range(4):
+        d = reference.bfs_distances(free[b], (7, 7), max_dist=12)
+        np.testing.assert_allclose(v[b], np.where(d >= 0, 0.9 ** np.maximum(d, 0), 0.0), rtol=1e-5)
+    # one weight per direction: step[n] weighs the value coming from neighbour n (up, down, left, right)
+    row = np.zeros((1, 15, 15), np.float32)
+    row[0, 7, :] = 1.0
+    v = np.asarray(networks.wavefront(jnp.asarray(row), jnp.array([0.1, 0.2, 0.5, 0.8]), 6))[0]
+    np.testing.assert_allclose(v[7, 7 + 3], 0.5**3, rtol=1e-6)  # moving right reads the left neighbour
+    np.testing.assert_allclose(v[7, 7 - 2], 0.8**2, rtol=1e-6)
+    np.testing.assert_allclose(v[7, 13], 0.5**6, rtol=1e-6)  # 6 steps, 6 iterations: reached
+    assert v[7, 14] == 0 and v[7, 0] == 0 and v[6].max() == 0  # 7 steps away; walled off
+
+
+def test_wavefront_network_q_values_are_path_lengths_with_hand_set_weights():
+    """Gate 1 on FREE cells and ~0 elsewhere, no frontier score, no bias: cluster a's Q-value is
+    log(0.9) times the shortest path from the agent to the cluster's nearest FREE cell."""
+    from mars_jax.testing import reference
+
+    codes = jax.random.choice(jax.random.key(3), jnp.array([1, 1, 1, 2], jnp.int8), (2, 45, 45))
+    codes = codes.at[:, 22, 22].set(1)
+    net = networks.WavefrontQNetwork(iterations=20, hidden=2)
+    params = jax.tree_util.tree_map(jnp.zeros_like, net.init(jax.random.key(0), codes[:1]))
+    p = params["params"]
+    p["gate_cells"]["kernel"] = p["gate_cells"]["kernel"].at[1, 1, 1, 0].set(1.0)  # unit 0: FREE
+    p["gate"]["kernel"] = p["gate"]["kernel"].at[0, 0].set(40.0)
+    p["gate"]["bias"] = p["gate"]["bias"].at[0].set(-20.0)
+    p["step"] = jnp.full(4, 0.9)
+    p["scale"] = jnp.ones(())
+    q = np.asarray(net.apply(params, codes))
+    for b in range(2):
+        d = reference.bfs_distances(np.asarray(codes[b]) == 1, (22, 22), max_dist=20)
+        per_cluster = np.where(d >= 0, d, 10**6).reshape(5, 9, 5, 9).min(axis=(1, 3)).ravel()
+        near = per_cluster < 10**6
+        assert near.sum() >= 9
+        np.testing.assert_allclose(q[b][near], per_cluster[near] * np.log(0.9), rtol=1e-4, atol=1e-4)
+        assert (q[b][~near] < 20 * np.log(0.9) - 5).all()  # no FREE cell within reach scores far lower
+
+
+def test_wavefront_network_batches_and_comes_from_the_config():
+    codes = jax.random.randint(jax.random.key(2), (3, 45, 45), 0, 3).astype(jnp.int8)
+    net = networks.WavefrontQNetwork(iterations=6, hidden=4)
+    params = net.init(jax.random.key(0), codes[:1])
+    q = net.apply(params, codes)
+    assert q.shape == (3, 25) and bool(jnp.all(jnp.isfinite(q)))
+    np.testing.assert_allclose(q[1:2], net.apply(params, codes[1:2]), rtol=1e-6)
+    cfg = dqn.DQNConfig(observation="map", q_network="wavefront", wavefront_iterations=5, wavefront_hidden=3)
+    built = networks.from_config(cfg)
+    assert isinstance(built, networks.WavefrontQNetwork) and (built.iterations, built.hidden) == (5, 3)
+    with pytest.raises(ValueError, match="q_network wavefront needs a map observation; features"):
+        dqn.DQNConfig(observation="features", q_network="wavefront")
+    with pytest.raises(ValueError, match="wavefront_iterations must be a positive integer"):
+        dqn.DQNConfig(observation="map", q_network="wavefront", wavefront_iterations=0)
+
+
+def test_wavefront_gradient_equals_autodiff_of_the_plain_loop():
+    """The wavefront's own backward loop gives JAX's gradient of the same steps written plainly."""
+
+    def plain(gate, step, iterations):
+        s = gate.shape[-1]
+        v = jnp.broadcast_to(jnp.zeros((s, s)).at[s // 2, s // 2].set(1.0), gate.shape)
+        for _ in range(iterations):
+            pad = jnp.pad(v, ((0, 0), (1, 1), (1, 1)))
+            n = (pad[:, :-2, 1:-1], pad[:, 2:, 1:-1], pad[:, 1:-1, :-2], pad[:, 1:-1, 2:])
+            best = jnp.max(jnp.stack([w * x for w, x in zip(step, n)]), axis=0)
+            v = jnp.maximum(v, gate * best)
+        return v
+
+    keys = jax.random.split(jax.random.key(5), 3)
+    gate = jax.random.uniform(keys[0], (2, 11, 11), minval=0.05, maxval=1.0)
+    step = jax.random.uniform(keys[1], (4,), minval=0.5, maxval=1.0)
+    weights = jax.random.normal(keys[2], (2, 11, 11))
+    for loss in (lambda v: jnp.sum(weights * v), lambda v: jnp.sum(weights * jnp.log(v + 1e-12))):
+        ours = jax.grad(lambda g, w, f=loss: f(networks.wavefront(g, w, 7)), argnums=(0, 1))(gate, step)
+        theirs = jax.grad(lambda g, w, f=loss: f(plain(g, w, 7)), argnums=(0, 1))(gate, step)
+        np.testing.assert_allclose(networks.wavefront(gate, step, 7), plain(gate, step, 7), rtol=1e-6)
+        for a, b in zip(ours, theirs):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)

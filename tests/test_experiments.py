@@ -399,3 +399,44 @@ def test_world_headroom_rows_ratios_and_bad_input(tmp_path):
         (["--sizes", "3"], "--sizes"),
     ]
     refuses(world_headroom.main, cases, tmp_path)
+
+
+def test_map_probe_streams_chunks_and_refuses_bad_input(tmp_path, capsys):
+    from experiments import map_probe
+
+    out = tmp_path / "map_probe.json"
+    argv = ["--size", "15", "--states", "512", "--chunk", "256", "--heldout", "256", "--batch", "64"]
+    argv += [
+        "--nets",
+        "wavefront,cnn",
+        "--iterations",
+        "4",
+        "--hidden",
+        "2",
+        "--lr",
+        "wavefront=0.1,cnn=0.003",
+    ]
+    assert map_probe.main([*argv, "--out", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    # two chunks, each network after each: its states counted, its own rate
+    assert [(r["network"], r["chunk"]) for r in payload["curve"]] == [
+        ("wavefront", 1),
+        ("cnn", 1),
+        ("wavefront", 2),
+        ("cnn", 2),
+    ]
+    final = {r["network"]: r for r in payload["final"]}
+    assert final["wavefront"]["lr"] == 0.1 and final["cnn"]["lr"] == 0.003
+    assert 0 < final["cnn"]["states"] <= 512 and final["cnn"]["states"] % 64 == 0
+    assert all(0 <= r["heldout_agreement"] <= 1 for r in payload["curve"])
+    assert 0 < payload["base_rate"] < 1
+    for bad, match in [
+        (["--nets", "vin"], "--nets must name some of"),
+        (["--lr", "cnn=0.1"], "--lr must give every network"),
+        (["--lr", "fast"], "--lr must be a number"),
+        (["--chunk", "100"], "--chunk must be at least"),
+    ]:
+        capsys.readouterr()
+        assert map_probe.main([*argv, *bad, "--out", str(tmp_path / "bad.json")]) == 2
+        assert match in capsys.readouterr().err
+    assert not (tmp_path / "bad.json").exists()

@@ -133,7 +133,9 @@ class DQNConfig:
     demo_policy: str = "greedy"
 
     # --- network (``networks.from_config``)
-    q_network: str = "cnn"  # "cnn": the paper's; "cluster": one cell of a 5x5 grid per action
+    # "cnn": the paper's; "cluster": one cell of a 5x5 grid per action; "wavefront": a value
+    # iteration over the map from the agent's cell (``networks.WavefrontQNetwork``)
+    q_network: str = "cnn"
     features: tuple[int, ...] = (16, 32)  # cnn: filters per convolution
     strides: tuple[int, ...] = (1, 2)  # cnn: stride per convolution
     hidden: int = 0  # cnn: width of a hidden dense layer (0: none)
@@ -142,6 +144,8 @@ class DQNConfig:
     cluster_layers: int = 2
     dueling: bool = True
     layer_norm: bool = True
+    wavefront_iterations: int = 32  # wavefront: value iterations (the longest path it can see)
+    wavefront_hidden: int = 8  # wavefront: width of its cell encoders
 
     # --- host loop (train.py)
     seed: int = 0
@@ -214,7 +218,7 @@ class DQNConfig:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
 
-Q_NETWORKS = ("cnn", "cluster")
+Q_NETWORKS = ("cnn", "cluster", "wavefront")
 BOOTSTRAPS = ("argmax", "greedy")
 DEMO_POLICIES = ("greedy", "coordinated")
 
@@ -230,7 +234,8 @@ def _check_numbers(c: DQNConfig) -> None:
     """The counts, fractions and rates: their types and ranges."""
     positive = (
         "num_envs total_steps env_steps_per_iter batch_size buffer_size maze_bank max_rounds "
-        "target_period log_every checkpoint_every width thickness eval_episodes n_step cluster_width"
+        "target_period log_every checkpoint_every width thickness eval_episodes n_step cluster_width "
+        "wavefront_iterations wavefront_hidden"
     ).split()
     for name in positive:
         v = getattr(c, name)
@@ -290,8 +295,10 @@ def _check_choices(c: DQNConfig) -> None:
         raise ValueError(f"conv must be one of {networks.IMPLEMENTATIONS}, got {c.conv!r}")
     if c.q_network not in Q_NETWORKS:
         raise ValueError(f"q_network must be one of {Q_NETWORKS}, got {c.q_network!r}")
-    if c.q_network == "cnn" and not observations.kind(c.observation).spatial:
-        raise ValueError(f"q_network cnn needs a map observation; {c.observation} need q_network: cluster")
+    if c.q_network in ("cnn", "wavefront") and not observations.kind(c.observation).spatial:
+        raise ValueError(
+            f"q_network {c.q_network} needs a map observation; {c.observation} need q_network: cluster"
+        )
     if c.bootstrap not in BOOTSTRAPS:
         raise ValueError(f"bootstrap must be one of {BOOTSTRAPS}, got {c.bootstrap!r}")
     if c.n_step > 64:

@@ -1,6 +1,7 @@
-"""The Q-networks: the paper's CNN and a cheaper cluster-aligned network.
+"""The Q-networks: the paper's CNN, a cheaper cluster-aligned network and a wavefront (value
+iteration) network for the map alone.
 
-Both take the environment's observations as they are (``observation``: the kind, and the
+All take the environment's observations as they are (``observation``: the kind, and the
 ``path_bound`` that scales the ``"distance"`` kind) and encode them first
 (``observations.network_input``: a map's int8 cell codes become float32[B, 45, 45, 4]).
 
@@ -13,10 +14,15 @@ Both take the environment's observations as they are (``observation``: the kind,
   by all clusters, so cluster a's Q-value is computed where cluster a is. Optionally dueling:
   Q = V + A - mean(A). The grid layers run as XLA's convolution by default (``GridConv``;
   the parameters are those of a Dense over 3x3 patches, the layout of earlier models).
+- ``WavefrontQNetwork`` (maps only): a value grown from the agent's cell over learnt passable
+  cells for a fixed number of iterations with shared weights (``wavefront``, with a backward
+  loop of its own), read out per cluster at its best cell by a learnt frontier score: the path
+  lengths that greedy's choice needs, computed by the network from the map.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -198,12 +204,137 @@ class ClusterQNetwork(nn.Module):
         return value + adv - adv.mean(axis=-1, keepdims=True)
 
 
+def wavefront(gate: jax.Array, step: jax.Array, iterations: int) -> jax.Array:
+    """The value grown from the centre cell of [B, S, S] grids (S odd): float32[B, S, S].
+
+    v starts at 1 on the centre and 0 elsewhere; each of ``iterations`` steps sets
+    v(c) <- max(v(c), gate(c) * max_n step[n] * v(c + n)) over the neighbours above, below,
+    left and right (``step`` float32[4] in that order; off the grid reads 0). With a 0/1 gate
+    and every step w <= 1, v(c) = w^d(c) for the cells within ``iterations`` steps of the
+    centre through gated cells (d the BFS path length) and 0 beyond.
+
+    Its gradient (in ``gate`` and ``step``) is computed by a loop of our own over the steps
+    backwards, from the kept values of v: the gradient of each max goes to its first largest
+    argument (JAX's own splits ties, which here only happen between zeros and carry nothing).
+    """
+    return _wavefront(int(iterations), gate, step)
+
+
+def _neighbours(v: jax.Array) -> tuple[jax.Array, ...]:
+    """The values of each cell's neighbour above, below, left and right (0 off the grid)."""
+    pad = jnp.pad(v, ((0, 0), (1, 1), (1, 1)))
+    return pad[:, :-2, 1:-1], pad[:, 2:, 1:-1], pad[:, 1:-1, :-2], pad[:, 1:-1, 2:]
+
+
+def _to_neighbours(d: tuple[jax.Array, ...]) -> jax.Array:
+    """The transpose of ``_neighbours``: gradients of the four neighbour views back onto v."""
+    up, down, left, right = (jnp.pad(x, ((0, 0), (1, 1), (1, 1))) for x in d)
+    return up[:, 2:, 1:-1] + down[:, :-2, 1:-1] + left[:, 1:-1, 2:] + right[:, 1:-1, :-2]
+
+
+def _grow(v: jax.Array, gate: jax.Array, step: jax.Array):
+    """One step: (the new v, the four weighted neighbour values, their max)."""
+    cands = tuple(w * n for w, n in zip(step, _neighbours(v)))
+    best = jnp.maximum(jnp.maximum(cands[0], cands[1]), jnp.maximum(cands[2], cands[3]))
+    return jnp.maximum(v, gate * best), cands, best
+
+
+def _wavefront_forward(iterations: int, gate: jax.Array, step: jax.Array):
+    b, s, _ = gate.shape
+    centre = jnp.zeros((s, s), jnp.float32).at[s // 2, s // 2].set(1.0)
+
+    def body(v, _):
+        return _grow(v, gate, step)[0], v
+
+    v, kept = jax.lax.scan(body, jnp.broadcast_to(centre, (b, s, s)), None, length=iterations)
+    return v, (kept, gate, step)
+
+
+def _wavefront_backward(iterations: int, saved, dv: jax.Array):
+    kept, gate, step = saved
+
+    def body(carry, v):
+        dv, dgate, dstep = carry
+        new, cands, best = _grow(v, gate, step)
+        keep = v >= gate * best
+        dcand = jnp.where(keep, 0.0, dv)
+        dbest = dcand * gate
+        taken = jnp.zeros(v.shape, bool)
+        parts, dsteps = [], []
+        for c, n in zip(cands, _neighbours(v)):
+            first = (c == best) & ~taken
+            taken = taken | first
+            d = jnp.where(first, dbest, 0.0)
+            dsteps.append(jnp.sum(d * n))
+            parts.append(d)
+        dv = jnp.where(keep, dv, 0.0) + _to_neighbours(tuple(w * d for w, d in zip(step, parts)))
+        return (dv, dgate + dcand * best, dstep + jnp.stack(dsteps)), None
+
+    init = (dv, jnp.zeros_like(gate), jnp.zeros_like(step))
+    (_, dgate, dstep), _ = jax.lax.scan(body, init, kept, reverse=True)
+    return dgate, dstep
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _wavefront(iterations: int, gate: jax.Array, step: jax.Array) -> jax.Array:
+    return _wavefront_forward(iterations, gate, step)[0]
+
+
+_wavefront.defvjp(_wavefront_forward, _wavefront_backward)
+
+
+class WavefrontQNetwork(nn.Module):
+    """A value-iteration network on the map: Q-values from a value grown from the agent's cell.
+
+    Observations of a map kind [B, S, S] -> float32[B, per_side**2]. Two encoders read every
+    cell's 3x3 neighbourhood of the one-hot map (``hidden`` ReLU units): a gate g in (0, 1)
+    (how passable the cell is) and a frontier score f. A value v starts at 1 on the agent's
+    cell and 0 elsewhere, and ``iterations`` times, with the same weights every iteration,
+
+        v(c) <- max(v(c), g(c) * max_n w_n v(c + n))      (n: the four neighbours)
+
+    so that with a gate near 1 on FREE cells and near 0 elsewhere v is w^d, d the path length
+    from the agent (the weights w_n start at 0.9). A cell's score is log v + f + b (b a learnt
+    bias per window cell: the order of ties), and cluster a's Q-value is its best cell's score
+    times a learnt scale. Nothing but the map is read, no planner number and no distance
+    channel: the path lengths are the network's to compute, ``iterations`` steps deep.
+    """
+
+    num_actions: int = 25
+    iterations: int = 64
+    hidden: int = 16
+    observation: str = "map"
+    path_bound: int = 96
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        per_side = int(round(self.num_actions**0.5))
+        x = observations.network_input(self.observation, obs, self.path_bound).astype(jnp.float32)
+        b, s, _, _ = x.shape
+        cell = s // per_side
+        enc = lambda name: nn.relu(nn.Conv(self.hidden, (3, 3), padding="SAME", name=name)(x))  # noqa: E731
+        gate = nn.sigmoid(nn.Dense(1, name="gate")(enc("gate_cells")))[..., 0]
+        front = nn.Dense(1, name="frontier")(enc("frontier_cells"))[..., 0]
+        weight = self.param("step", nn.initializers.constant(0.9), (4,))
+        bias = self.param("cell_bias", nn.initializers.zeros, (s, s))
+        scale = self.param("scale", nn.initializers.ones, ())
+        v = wavefront(gate, weight, self.iterations)
+        score = jnp.log(v + 1e-12) + front + bias
+        q = score.reshape(b, per_side, cell, per_side, cell).max(axis=(2, 4))
+        return (scale * q).reshape(b, self.num_actions).astype(jnp.float32)
+
+
 def from_config(config: Any) -> nn.Module:
     """The Q-network of a run (a ``config.DQNConfig``; ``q_network``): ``"cnn"`` the paper's
     (``features``, ``strides``, ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one
-    (``cluster_width``, ``cluster_layers``, ``dueling``, ``layer_norm``)."""
+    (``cluster_width``, ``cluster_layers``, ``dueling``, ``layer_norm``), ``"wavefront"`` the
+    value iteration (``wavefront_iterations``, ``wavefront_hidden``)."""
     env = config.env_config()
     reads = dict(num_actions=env.num_actions, observation=config.observation, path_bound=env.path_bound)
+    if config.q_network == "wavefront":
+        return WavefrontQNetwork(
+            iterations=config.wavefront_iterations, hidden=config.wavefront_hidden, **reads
+        )
     if config.q_network == "cluster":
         return ClusterQNetwork(
             width=config.cluster_width,

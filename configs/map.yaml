@@ -1,0 +1,57 @@
+# The map-only learner: the paper's setting, a network that sees only the 45x45 map window
+# (cell codes and the agent's cell; no planner numbers, no distance channel), trained as the
+# default is. `python train.py --config configs/map.yaml`. What it keeps of the paper and what
+# it changes: docs/training.md, "The map-only learner".
+# Every key is a field of mars_jax.learn.config.DQNConfig; override any of them as key=value.
+
+# environment (the training MDP): the default's
+size: 50
+coverage: 0.8
+max_rounds: 500
+stagger: true
+maze_bank: 1024
+idle_reward: 0.0
+charge_relocation: true
+observation: map         # the paper's: the window's cell codes, nothing computed by the planner
+action_mask: true        # the env's mask (not the network's): clusters whose goal is a frontier cell
+
+# batching: fewer gradient steps than the default (a wavefront step costs more than a cluster one)
+num_envs: 256
+total_steps: 1_000_000
+env_steps_per_iter: 1
+grad_steps_per_iter: 2
+batch_size: 256
+buffer_size: 262144
+learning_starts: 8192
+
+# learning
+learning_rate: 1.0e-2    # the wavefront's few weights need larger steps (experiments/map_probe.py)
+max_grad_norm: 10.0
+gamma: 0.99
+n_step: 5
+bootstrap: argmax
+reward_scale: 0.1
+huber_delta: 1.0
+tau: 1.0
+target_period: 500
+epsilon_start: 0.5
+epsilon_end: 0.02
+epsilon_decay_steps: 400_000
+explore_feasible: 0.0
+
+# demonstrations toward the greedy local planner's cluster, as the default
+demo_weight: 1.0
+demo_weight_end: 1.0
+demo_decay_steps: 0
+demo_margin: 0.8
+
+# network: a value iteration over the map from the agent's cell (networks.WavefrontQNetwork)
+q_network: wavefront
+wavefront_iterations: 32  # paths up to 32 steps: greedy's goal lies within them in 98.6% of decisions
+wavefront_hidden: 8
+
+seed: 0
+log_every: 20
+checkpoint_every: 400
+eval_every: 200
+eval_episodes: 32
