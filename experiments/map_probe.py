@@ -184,6 +184,37 @@ def check(args: argparse.Namespace) -> list[str]:
     return nets
 
 
+def stream(args: argparse.Namespace, fits: list[Fit], collect, test, key: jax.Array, payload: dict) -> None:
+    """Fit every network on each chunk of fresh states in turn; a curve row per network and
+    chunk in ``payload["curve"]``, the JSON written after every chunk."""
+    rng = np.random.default_rng(args.seed)
+    curve = payload["curve"]
+    chunks = -(-args.states // args.chunk)
+    for c in range(chunks):
+        raw = collect(jax.random.fold_in(key, c))
+        chunk = take(raw, np.asarray(raw[3]))
+        for fit in fits:
+            fit.train(chunk, args.batch, args.passes, rng)
+            row = dict(
+                network=fit.name,
+                lr=args.rates[fit.name],
+                chunk=c + 1,
+                states=fit.states,
+                loss=fit.loss,
+                train_agreement=fit.agreement(tuple(x[:4096] for x in chunk)),
+                heldout_agreement=fit.agreement(test),
+                fit_s=fit.seconds,
+            )
+            curve.append(row)
+            print(
+                f"  chunk {c + 1}/{chunks} {fit.name:9s} {fit.states:8d} states  loss {fit.loss:.4f}  "
+                f"agreement: chunk {row['train_agreement']:.3f}, held-out {row['heldout_agreement']:.3f}  "
+                f"({fit.seconds:.0f} s)",
+                flush=True,
+            )
+        write_json(args.out, payload)
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -206,7 +237,6 @@ def main(argv=None) -> int:
         f"{args.iterations} steps in {within:.3f}",
         flush=True,
     )
-    collect = collector(args.size, args.chunk)
     fits = [
         Fit(
             n,
@@ -217,7 +247,6 @@ def main(argv=None) -> int:
         )
         for i, n in enumerate(names)
     ]
-    rng = np.random.default_rng(args.seed)
     curve: list[dict] = []
     payload = {
         "benchmark": "map_probe",
@@ -227,30 +256,7 @@ def main(argv=None) -> int:
         "goal_within_iterations": within,
         "curve": curve,
     }
-    chunks = -(-args.states // args.chunk)
-    for c in range(chunks):
-        raw = collect(jax.random.fold_in(k_data, c))
-        chunk = take(raw, np.asarray(raw[3]))
-        for fit in fits:
-            fit.train(chunk, args.batch, args.passes, rng)
-            row = dict(
-                network=fit.name,
-                lr=args.rates[fit.name],
-                chunk=c + 1,
-                states=fit.states,
-                loss=fit.loss,
-                train_agreement=fit.agreement(tuple(x[:4096] for x in chunk)),
-                heldout_agreement=fit.agreement(test),
-                fit_s=fit.seconds,
-            )
-            curve.append(row)
-            print(
-                f"  chunk {c + 1}/{chunks} {fit.name:9s} {fit.states:8d} states  loss {fit.loss:.4f}  "
-                f"agreement: chunk {row['train_agreement']:.3f}, held-out {row['heldout_agreement']:.3f}  "
-                f"({fit.seconds:.0f} s)",
-                flush=True,
-            )
-        write_json(args.out, payload)
+    stream(args, fits, collector(args.size, args.chunk), test, k_data, payload)
     final = [max((r for r in curve if r["network"] == n), key=lambda r: r["chunk"]) for n in names]
     payload["final"] = final
     write_json(args.out, payload)
