@@ -15,11 +15,13 @@ charge_relocation: true
 observation: map         # the paper's: the window's cell codes, nothing computed by the planner
 action_mask: true        # the env's mask (not the network's): clusters whose goal is a frontier cell
 
-# batching: fewer gradient steps than the default (a wavefront step costs more than a cluster one)
-num_envs: 256
-total_steps: 1_000_000
+# batching: one gradient step an iteration (a wavefront step costs about 20x a cluster one);
+# 128 envs, 1 step of 256 samples per 128 transitions (the default's replay ratio of 2). A trial
+# of 500 iterations ran 1.1 s an iteration on 2 cores: this budget is about 60 minutes.
+num_envs: 128
+total_steps: 384_000
 env_steps_per_iter: 1
-grad_steps_per_iter: 2
+grad_steps_per_iter: 1
 batch_size: 256
 buffer_size: 262144
 learning_starts: 8192
@@ -36,7 +38,7 @@ tau: 1.0
 target_period: 500
 epsilon_start: 0.5
 epsilon_end: 0.02
-epsilon_decay_steps: 400_000
+epsilon_decay_steps: 192_000
 explore_feasible: 0.0
 
 # demonstrations toward the greedy local planner's cluster, as the default
@@ -47,7 +49,7 @@ demo_margin: 0.8
 
 # network: a value iteration over the map from the agent's cell (networks.WavefrontQNetwork)
 q_network: wavefront
-wavefront_iterations: 32  # paths up to 32 steps: greedy's goal lies within them in 98.6% of decisions
+wavefront_iterations: 32  # paths up to 32 steps: greedy's goal lies within them in 98.6% of decisions (map_probe.py)
 wavefront_hidden: 8
 
 seed: 0
