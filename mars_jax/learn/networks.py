@@ -255,7 +255,7 @@ def _wavefront_backward(iterations: int, saved, dv: jax.Array):
 
     def body(carry, v):
         dv, dgate, dstep = carry
-        new, cands, best = _grow(v, gate, step)
+        _, cands, best = _grow(v, gate, step)
         keep = v >= gate * best
         dcand = jnp.where(keep, 0.0, dv)
         dbest = dcand * gate
@@ -301,8 +301,8 @@ class WavefrontQNetwork(nn.Module):
     """
 
     num_actions: int = 25
-    iterations: int = 64
-    hidden: int = 16
+    iterations: int = 32  # the config's wavefront_iterations
+    hidden: int = 8  # the config's wavefront_hidden
     observation: str = "map"
     path_bound: int = 96
 
