@@ -36,6 +36,7 @@ import optax
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import machine, markdown_table, write_json  # noqa: E402
+from experiments import probe  # noqa: E402
 from mars_jax.envs.exploration import ExplorationEnv  # noqa: E402
 from mars_jax.envs.types import EnvConfig  # noqa: E402
 from mars_jax.learn import dqn, networks  # noqa: E402
@@ -93,22 +94,7 @@ class Fit:
         self.opt = self.tx.init(self.params)
         self.seconds, self.states, self.loss = 0.0, 0, float("nan")
 
-        def loss_fn(p, xb, yb, mb):
-            logits = jnp.where(mb, net.apply(p, xb), -1e9)
-            return optax.softmax_cross_entropy_with_integer_labels(logits, yb).mean()
-
-        @jax.jit
-        def update(p, o, xb, yb, mb):
-            loss, g = jax.value_and_grad(loss_fn)(p, xb, yb, mb)
-            u, o = self.tx.update(g, o, p)
-            return optax.apply_updates(p, u), o, loss
-
-        @jax.jit
-        def agree(p, xs, ys, ms):
-            q = jnp.where(ms, net.apply(p, xs), -jnp.inf)
-            return jnp.sum(jnp.argmax(q, -1) == ys)
-
-        self.update, self.agree = update, agree
+        self.update, self.agree = probe.masked_fit_steps(net, self.tx)
 
     def train(self, chunk, batch: int, passes: int, rng: np.random.Generator) -> None:
         x, y, m = chunk

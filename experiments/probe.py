@@ -66,13 +66,11 @@ def collect(size: int, num_states: int, key: jax.Array):
     return {k: flat(v)[keep] for k, v in obs.items()}, flat(label)[keep], flat(mask)[keep]
 
 
-def fit(kind: str, q_network: str, train, test, steps: int, batch: int, lr: float, key) -> dict:
-    cfg = dataclasses.replace(dqn.DQNConfig(), observation=kind, q_network=q_network)
-    net = networks.from_config(cfg)
-    x, y, m = train
-    params = net.init(key, jnp.asarray(x[kind][:1]))
-    tx = optax.adam(lr)
-    opt = tx.init(params)
+def masked_fit_steps(net, tx):
+    """Jitted (update, hits) of a supervised fit to greedy's cluster: ``update(params, opt,
+    obs, labels, masks) -> (params, opt, loss)``, one Adam step of cross-entropy with the
+    logits masked to ``masks``; ``hits(params, obs, labels, masks)``, how many masked argmaxes
+    are the label."""
 
     def loss_fn(p, xb, yb, mb):
         logits = jnp.where(mb, net.apply(p, xb), -1e9)
@@ -85,9 +83,23 @@ def fit(kind: str, q_network: str, train, test, steps: int, batch: int, lr: floa
         return optax.apply_updates(p, u), o, loss
 
     @jax.jit
-    def agree(p, xs, ys, ms):
+    def hits(p, xs, ys, ms):
         q = jnp.where(ms, net.apply(p, xs), -jnp.inf)
-        return jnp.mean(jnp.argmax(q, -1) == ys)
+        return jnp.sum(jnp.argmax(q, -1) == ys)
+
+    return update, hits
+
+
+def fit(kind: str, q_network: str, train, test, steps: int, batch: int, lr: float, key) -> dict:
+    cfg = dataclasses.replace(dqn.DQNConfig(), observation=kind, q_network=q_network)
+    net = networks.from_config(cfg)
+    x, y, m = train
+    params = net.init(key, jnp.asarray(x[kind][:1]))
+    tx = optax.adam(lr)
+    opt = tx.init(params)
+
+    update, hits = masked_fit_steps(net, tx)
+    agree = lambda p, xs, ys, ms: hits(p, xs, ys, ms) / len(ys)  # noqa: E731
 
     def score(p, data):
         xs, ys, ms = data
