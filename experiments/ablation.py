@@ -3,9 +3,10 @@
     python experiments/ablation.py run --budget 500000 --seeds 0,1,2       # every variant below
     python experiments/ablation.py run --only default,no-demo --seeds 0     # some of them
     python experiments/ablation.py run --only default:0+1,map --seeds 0     # per-variant seeds
+    python experiments/ablation.py run --config configs/map.yaml --only default,no-demo,map-cnn
     python experiments/ablation.py seeds runs/default-L50-s0 runs/default-L50-s1 runs/default-L50-s2
 
-``run``: each variant departs from ``configs/default.yaml`` in one lever; every variant trains
+``run``: each variant departs from ``--config`` (``configs/default.yaml``) in one lever; every variant trains
 ``--budget`` env transitions on each of ``--seeds`` (the schedules, epsilon and demonstration
 decay, are scaled to the budget) with ``train.py``, which validates rl-1 on 32 held-out mazes,
 keeps the best parameters (model selection) and reports them on 32 unseen test mazes. Runs live
@@ -36,6 +37,11 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "map": ("map observation (the paper's), cluster net", {"observation": "map"}),
     "distance": ("distance observation, cluster net", {"observation": "distance"}),
     "cnn": ("distance observation, the paper's CNN", {"observation": "distance", "q_network": "cnn"}),
+    # the paper's CNN on the map at its supervised probe's best learning rate (map_probe.py)
+    "map-cnn": (
+        "map observation, the paper's CNN (learning rate 3e-3)",
+        {"observation": "map", "q_network": "cnn", "learning_rate": 3e-3},
+    ),
     "no-mask": ("no action mask", {"action_mask": False, "explore_feasible": 0.5}),
     "one-step": ("one-step returns", {"n_step": 1}),
     "gamma-1": ("gamma 1", {"gamma": 1.0}),
@@ -49,21 +55,30 @@ VARIANTS: dict[str, tuple[str, dict]] = {
 SCALED = ("epsilon_decay_steps", "demo_decay_steps")
 
 
-def default_config() -> dict:
+DEFAULT_CONFIG = ROOT / "configs" / "default.yaml"
+
+
+def load_config(path: Path = DEFAULT_CONFIG) -> dict:
     import yaml
 
-    return yaml.safe_load((ROOT / "configs" / "default.yaml").read_text())
+    return yaml.safe_load(Path(path).read_text())
 
 
-def train_command(run_dir: Path, seed: int, budget: int, overrides: dict) -> list[str]:
-    base = default_config()
-    scale = budget / base["total_steps"]
-    values = {k: int(base[k] * scale) for k in SCALED}
-    iterations = budget // base["num_envs"]
-    values["eval_every"] = max(1, iterations // 12)  # about a dozen validations per run
-    values["checkpoint_every"] = max(1, iterations // 6)
+def train_command(
+    run_dir: Path, seed: int, budget: int, overrides: dict, config: Path = DEFAULT_CONFIG
+) -> list[str]:
+    """train.py's command line for one run: ``config`` at ``budget`` transitions, its schedules
+    scaled to the budget (at the config's own budget, its own), and the variant's ``overrides``."""
+    base = load_config(config)
+    values = {}
+    if budget != base["total_steps"]:
+        scale = budget / base["total_steps"]
+        values = {k: int(base[k] * scale) for k in SCALED}
+        iterations = budget // base["num_envs"]
+        values["eval_every"] = max(1, iterations // 12)  # about a dozen validations per run
+        values["checkpoint_every"] = max(1, iterations // 6)
     values.update(overrides)
-    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(ROOT / "configs" / "default.yaml")]
+    cmd = [sys.executable, str(ROOT / "train.py"), "--config", str(config)]
     cmd += ["--run-dir", str(run_dir), "--seed", str(seed), "--total-steps", str(budget), "--no-progress"]
     cmd += ["--resume"] if (run_dir / "config.yaml").is_file() else ["--overwrite"]
     return cmd + [f"{k}={json.dumps(v) if isinstance(v, bool) else v}" for k, v in values.items()]
@@ -134,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="experiments/ablation.py", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="train and summarise the variants")
+    r.add_argument("--config", default=str(DEFAULT_CONFIG), help="the config the variants depart from")
     r.add_argument("--budget", type=int, default=500_000, help="env transitions per run")
     r.add_argument("--seeds", default="0,1,2")
     r.add_argument("--only", default="", help="comma-separated variants (default: all)")
@@ -173,10 +189,12 @@ def check_run_args(args: argparse.Namespace) -> tuple[list[str], list[int], dict
                 return None
     names = names or list(VARIANTS)
     unknown = [x for x in names if x not in VARIANTS]
-    if unknown or not seeds or args.budget < 1:
+    if unknown or not seeds or args.budget < 1 or not Path(args.config).is_file():
         what = (
             f"unknown variant {unknown[0]!r} (one of {', '.join(VARIANTS)})"
             if unknown
+            else f"--config {args.config}: no such file"
+            if not Path(args.config).is_file()
             else "bad --seeds/--budget"
         )
         print(f"ablation.py: error: {what}", file=sys.stderr)
@@ -184,7 +202,7 @@ def check_run_args(args: argparse.Namespace) -> tuple[list[str], list[int], dict
     return names, seeds, variant_seeds
 
 
-def ensure_run(run_dir: Path, name: str, seed: int, budget: int) -> int:
+def ensure_run(run_dir: Path, name: str, seed: int, budget: int, config: Path = DEFAULT_CONFIG) -> int:
     """Train variant ``name`` at ``seed`` into ``run_dir`` unless it has finished (its log beside
     it); the training's exit code, 0 for a finished run."""
     if (run_dir / "eval.json").is_file():
@@ -193,7 +211,8 @@ def ensure_run(run_dir: Path, name: str, seed: int, budget: int) -> int:
     log = run_dir.with_suffix(".log")
     log.parent.mkdir(parents=True, exist_ok=True)
     with log.open("a") as f:
-        rc = subprocess.call(train_command(run_dir, seed, budget, VARIANTS[name][1]), stdout=f, stderr=f)
+        cmd = train_command(run_dir, seed, budget, VARIANTS[name][1], config)
+        rc = subprocess.call(cmd, stdout=f, stderr=f)
     if rc != 0:
         print(f"ablation.py: {name} seed {seed} exited {rc} (see {log})", file=sys.stderr)
     return rc
@@ -210,13 +229,17 @@ def run_command(args: argparse.Namespace) -> int:
         results[name] = []
         for seed in variant_seeds.get(name, seeds):
             run_dir = Path(args.runs) / f"{name}-s{seed}"
-            rc = ensure_run(run_dir, name, seed, args.budget)
+            rc = ensure_run(run_dir, name, seed, args.budget, Path(args.config))
             if rc != 0:
                 return rc
             results[name].append(read_run(run_dir))
     labels = {k: v[0] for k, v in VARIANTS.items()}
+    config = Path(args.config)
+    if config.resolve() != DEFAULT_CONFIG.resolve():
+        labels["default"] = f"{config.name} as it stands"
     n_default = len(results.get("default", []))
-    title = f"ablation: {args.budget:,} env steps, seeds {args.seeds} (default: {n_default}), 50x50"
+    title = f"ablation of {config.name}: {args.budget:,} env steps, seeds {args.seeds}"
+    title += f" (default: {n_default}), 50x50"
     write(Path(args.out), "ablation", results, labels, title)
     return 0
 

@@ -213,6 +213,17 @@ def _corrupt_model(tmp_path: Path) -> Path:
     return bad
 
 
+def _map_model_observing_features(tmp_path: Path) -> Path:
+    """A map-only model (the wavefront network) whose config says it observes features."""
+    from mars_jax.learn.config import DQNConfig
+
+    config = DQNConfig().to_dict() | {"q_network": "wavefront", "observation": "features"}
+    model = tmp_path / "map_model"
+    (model / "params").mkdir(parents=True)
+    (model / "model.json").write_text(json.dumps({"config": config}))
+    return model
+
+
 CASES = {
     "size below 15": (["--sizes", "3"], "--sizes values must be at least 15"),
     "sizes not numbers": (["--sizes", "abc"], "--sizes must be comma-separated integers"),
@@ -240,6 +251,10 @@ CASES = {
     "not an int": (["--episodes", "many"], "invalid int value"),
     "missing checkpoint": (["--checkpoint", "{tmp}/nowhere"], "model directory not found"),
     "corrupt checkpoint": (["--checkpoint", "{bad}"], "is corrupt"),
+    "a map model in a features env": (
+        ["--checkpoint", "{mapfeat}"],
+        "q_network wavefront needs a map observation; features need q_network: cluster",
+    ),
     "missing swarm checkpoint": (
         ["--swarm-checkpoint", "{tmp}/nowhere"],
         "--swarm-checkpoint: model directory not found",
@@ -279,6 +294,7 @@ def test_bad_input_one_line_exit_2(case, tmp_path, capsys):
     (existing / "results.json").write_text("earlier results")
     (tmp_path / "file").write_text("a file")
     subs = {"tmp": tmp_path, "bad": _corrupt_model(tmp_path), "existing": existing, "file": tmp_path / "file"}
+    subs["mapfeat"] = _map_model_observing_features(tmp_path)
     argv = [a.format(**subs) for a in argv]
     if "--out" not in argv:
         argv += ["--out", str(tmp_path / "new")]

@@ -42,6 +42,17 @@ def test_ablation_summary_and_commands(tmp_path, capsys):
     assert cmd[cmd.index("--seed") + 1] == "3" and cmd[cmd.index("--total-steps") + 1] == "240000"
     assert "epsilon_decay_steps=80000" in cmd and "n_step=1" in cmd and "action_mask=false" in cmd
     assert "--overwrite" in cmd
+    # Another config: its own file, its own schedules scaled to the budget.
+    map_yaml = ablation.ROOT / "configs" / "map.yaml"
+    base = ablation.load_config(map_yaml)
+    cmd = ablation.train_command(tmp_path / "c", 0, base["total_steps"] // 2, {}, map_yaml)
+    assert cmd[cmd.index("--config") + 1] == str(map_yaml)
+    assert f"epsilon_decay_steps={base['epsilon_decay_steps'] // 2}" in cmd
+    # At the config's own budget, its own schedules: only the variant's keys follow the flags.
+    cmd = ablation.train_command(tmp_path / "c", 0, base["total_steps"], {"n_step": 1}, map_yaml)
+    assert cmd[-1] == "n_step=1" and not any(a.startswith("eval_every=") for a in cmd)
+    assert ablation.main(["run", "--config", str(tmp_path / "none.yaml"), "--out", str(out)]) == 2
+    assert "--config " + str(tmp_path / "none.yaml") + ": no such file" in capsys.readouterr().err
     assert ablation.main(["run", "--only", "nope", "--out", str(out)]) == 2
     assert "unknown variant 'nope'" in capsys.readouterr().err
     assert ablation.main(["run", "--only", "default:0+x", "--out", str(out)]) == 2
