@@ -1,6 +1,7 @@
 # The map-only learner: the paper's setting, a network that sees only the 45x45 map window
 # (cell codes and the agent's cell; no planner numbers, no distance channel), trained as the
-# default is. `python train.py --config configs/map.yaml`. What it keeps of the paper and what
+# default is. `python train.py --config configs/map.yaml`: 16 min on 2 CPU cores; its seed 0 is
+# checkpoints/map/. What it keeps of the paper and what
 # it changes: docs/training.md, "The map-only learner".
 # Every key is a field of mars_jax.learn.config.DQNConfig; override any of them as key=value.
 
@@ -16,10 +17,10 @@ observation: map         # the paper's: the window's cell codes, nothing compute
 action_mask: true        # the env's mask (not the network's): clusters whose goal is a frontier cell
 
 # batching: one gradient step an iteration (a wavefront step costs about 20x a cluster one);
-# 128 envs, 1 step of 256 samples per 128 transitions (the default's replay ratio of 2). A trial
-# of 500 iterations ran 1.1 s an iteration on 2 cores: this budget is about 60 minutes.
+# 128 envs, 1 step of 256 samples per 128 transitions (the default's replay ratio of 2).
+# 1,000 iterations at about 1.0 s each on 2 cores: about 17 minutes.
 num_envs: 128
-total_steps: 384_000
+total_steps: 128_000
 env_steps_per_iter: 1
 grad_steps_per_iter: 1
 batch_size: 256
@@ -27,7 +28,7 @@ buffer_size: 262144
 learning_starts: 8192
 
 # learning
-learning_rate: 1.0e-2    # the wavefront's few weights need larger steps (experiments/map_probe.py)
+learning_rate: 3.0e-2    # the wavefront's few weights need larger steps (map_probe.py's best was 0.1)
 max_grad_norm: 10.0
 gamma: 0.99
 n_step: 5
@@ -38,13 +39,15 @@ tau: 1.0
 target_period: 500
 epsilon_start: 0.5
 epsilon_end: 0.02
-epsilon_decay_steps: 192_000
+epsilon_decay_steps: 64_000
 explore_feasible: 0.0
 
-# demonstrations toward the greedy local planner's cluster, as the default
-demo_weight: 1.0
+# demonstrations toward the greedy local planner's cluster, as the default, but 10x the TD loss
+# at first (a DQfD-like start from the demonstrator: the margin loss sets the ranking before the
+# TD targets mean much), down to the default's 1x over the first 96k transitions
+demo_weight: 10.0
 demo_weight_end: 1.0
-demo_decay_steps: 0
+demo_decay_steps: 96_000
 demo_margin: 0.8
 
 # network: a value iteration over the map from the agent's cell (networks.WavefrontQNetwork)

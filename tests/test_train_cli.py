@@ -273,6 +273,29 @@ def test_shipped_configs_and_model_load():
     assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
 
 
+def test_shipped_map_model_is_map_yaml_as_it_stands():
+    """checkpoints/map/: ``train.py --config configs/map.yaml`` (where it was written, and how it
+    was shown, aside), a wavefront network that sees the map window only."""
+    from mars_jax.learn import config as config_lib
+
+    cfg, params, meta = checkpoint.load_model(ROOT / "checkpoints" / "map")
+    words = meta["command"].split()
+    for flag in ("--run-dir", "--seed"):  # the seed is the config's own (0)
+        i = words.index(flag)
+        del words[i : i + 2]
+    assert [w for w in words if w not in {"--no-progress", "--overwrite"}] == (
+        "python train.py --config configs/map.yaml".split()
+    )
+    assert cfg == config_lib.build(config_lib.load_yaml(ROOT / "configs" / "map.yaml"))
+    assert (cfg.observation, cfg.q_network, cfg.seed) == ("map", "wavefront", 0)
+    assert meta["run"]["wall_s"] < 3600  # the issue's budget: within 60 minutes on 2 cores
+    from mars_jax.envs.exploration import ExplorationEnv
+
+    space = ExplorationEnv(cfg.env_config()).observation_space()
+    q = networks.from_config(cfg).apply(params, np.zeros((2, *space.shape), space.dtype))
+    assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
+
+
 @pytest.mark.slow
 def test_ctrl_c_is_announced_from_its_own_thread():
     """The first SIGINT sets ``requested`` and prints the message from the wakeup-socket thread
