@@ -189,14 +189,14 @@ def check_run_args(args: argparse.Namespace) -> tuple[list[str], list[int], dict
                 return None
     names = names or list(VARIANTS)
     unknown = [x for x in names if x not in VARIANTS]
-    if unknown or not seeds or args.budget < 1 or not Path(args.config).is_file():
-        what = (
-            f"unknown variant {unknown[0]!r} (one of {', '.join(VARIANTS)})"
-            if unknown
-            else f"--config {args.config}: no such file"
-            if not Path(args.config).is_file()
-            else "bad --seeds/--budget"
-        )
+    what = None
+    if unknown:
+        what = f"unknown variant {unknown[0]!r} (one of {', '.join(VARIANTS)})"
+    elif not Path(args.config).is_file():
+        what = f"--config {args.config}: no such file"
+    elif not seeds or args.budget < 1:
+        what = "bad --seeds/--budget"
+    if what:
         print(f"ablation.py: error: {what}", file=sys.stderr)
         return None
     return names, seeds, variant_seeds

@@ -250,6 +250,15 @@ def test_model_selection_keeps_the_best_validated_parameters(tiny_config, tmp_pa
     assert meta["run"]["iteration"] == 6  # the whole run's cost is recorded beside the selection
 
 
+def _assert_forward_pass(cfg, params) -> None:
+    """A shipped model's network gives 25 finite Q-values on its env's observations."""
+    from mars_jax.envs.exploration import ExplorationEnv
+
+    space = ExplorationEnv(cfg.env_config()).observation_space()
+    q = networks.from_config(cfg).apply(params, np.zeros((2, *space.shape), space.dtype))
+    assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
+
+
 def test_shipped_configs_and_model_load():
     from mars_jax.learn import config as config_lib
 
@@ -266,11 +275,7 @@ def test_shipped_configs_and_model_load():
         w for w in meta["command"].split() if w not in display_only
     ] == "python train.py --num-envs 512".split()
     assert cfg == default
-    from mars_jax.envs.exploration import ExplorationEnv
-
-    space = ExplorationEnv(cfg.env_config()).observation_space()
-    q = networks.from_config(cfg).apply(params, np.zeros((2, *space.shape), space.dtype))
-    assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
+    _assert_forward_pass(cfg, params)
 
 
 def test_shipped_map_model_is_map_yaml_as_it_stands():
@@ -289,11 +294,7 @@ def test_shipped_map_model_is_map_yaml_as_it_stands():
     assert cfg == config_lib.build(config_lib.load_yaml(ROOT / "configs" / "map.yaml"))
     assert (cfg.observation, cfg.q_network, cfg.seed) == ("map", "wavefront", 0)
     assert meta["run"]["wall_s"] < 3600  # the issue's budget: within 60 minutes on 2 cores
-    from mars_jax.envs.exploration import ExplorationEnv
-
-    space = ExplorationEnv(cfg.env_config()).observation_space()
-    q = networks.from_config(cfg).apply(params, np.zeros((2, *space.shape), space.dtype))
-    assert q.shape == (2, 25) and np.isfinite(np.asarray(q)).all()
+    _assert_forward_pass(cfg, params)
 
 
 @pytest.mark.slow
