@@ -229,6 +229,18 @@ def test_grid_conv_gradient_equals_autodiff_of_the_convolution():
     chex.assert_trees_all_close(loss(conv_net)(params), loss(cols_net)(params), rtol=1e-4, atol=1e-5)
 
 
+def test_cell_conv_is_flax_conv_with_grid_conv_gradient():
+    """``CellConv`` (the wavefront network's encoders) has ``nn.Conv``'s parameters (same init,
+    so earlier models load) and forward numbers, and its gradient is nn.Conv's to rounding."""
+    x = jax.random.normal(jax.random.key(0), (3, 9, 9, 4))
+    flax_conv, ours = nn.Conv(5, (3, 3), padding="SAME"), networks.CellConv(5)
+    params = flax_conv.init(jax.random.key(1), x)
+    chex.assert_trees_all_equal(ours.init(jax.random.key(1), x), params)
+    np.testing.assert_array_equal(ours.apply(params, x), flax_conv.apply(params, x))
+    loss = lambda net: jax.grad(lambda p, x: jnp.sum(jnp.tanh(net.apply(p, x)) ** 2), argnums=(0, 1))
+    chex.assert_trees_all_close(loss(ours)(params, x), loss(flax_conv)(params, x), rtol=1e-5, atol=1e-6)
+
+
 def test_optimizer_clips_the_global_gradient_norm():
     """``dqn.optimizer``: an update on a gradient of norm 1000 equals the update on the same
     gradient scaled to ``max_grad_norm``. (After a first small step, so that Adam's moments have

@@ -160,6 +160,22 @@ class GridConv(nn.Module):
         return y + bias
 
 
+class CellConv(nn.Module):
+    """``nn.Conv(features, (3, 3), padding="SAME")`` on [B, S, S, C], the same parameters
+    (kernel float32[3, 3, C, features], bias) and the same forward numbers, with
+    ``grid_conv``'s gradient: inside the trainer's scan XLA:CPU's own convolution gradients
+    made the wavefront network's training iteration several times its forward cost."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (3, 3, c, self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
+        return grid_conv(x, kernel) + bias
+
+
 class ClusterQNetwork(nn.Module):
     """Per-cluster Q-values from observations of kind ``observation`` ([B, S, S] map codes,
     [B, S, S, 2] distance bytes, [B, A, F] features).
@@ -312,7 +328,7 @@ class WavefrontQNetwork(nn.Module):
         x = observations.network_input(self.observation, obs, self.path_bound).astype(jnp.float32)
         b, s, _, _ = x.shape
         cell = s // per_side
-        enc = lambda name: nn.relu(nn.Conv(self.hidden, (3, 3), padding="SAME", name=name)(x))  # noqa: E731
+        enc = lambda name: nn.relu(CellConv(self.hidden, name=name)(x))  # noqa: E731
         gate = nn.sigmoid(nn.Dense(1, name="gate")(enc("gate_cells")))[..., 0]
         front = nn.Dense(1, name="frontier")(enc("frontier_cells"))[..., 0]
         weight = self.param("step", nn.initializers.constant(0.9), (4,))
