@@ -264,6 +264,27 @@ def test_optimizer_clips_the_global_gradient_norm():
     assert not np.allclose(u_big["a"], u_clipped["a"], rtol=1e-2)
 
 
+def test_learning_rate_falls_linearly_over_the_gradient_steps_of_its_transitions():
+    """``lr_decay_steps`` counts transitions: at 128 envs and 2 gradient steps an iteration,
+    12,800 transitions are 200 Adam updates, from learning_rate to learning_rate_end, then flat.
+    Adam's first step moves each weight by about the learning rate, so the rate is the one used."""
+    cfg = dqn.DQNConfig(num_envs=128, grad_steps_per_iter=2, learning_rate=0.03, learning_rate_end=0.003,
+                        lr_decay_steps=12_800)  # fmt: skip
+    schedule = dqn.learning_rate(cfg)
+    np.testing.assert_allclose([schedule(0), schedule(100), schedule(200), schedule(10_000)],
+                               [0.03, 0.0165, 0.003, 0.003], rtol=1e-6)  # fmt: skip
+    assert dqn.learning_rate(dqn.DQNConfig(learning_rate=0.03)) == 0.03
+    params = {"a": jnp.ones(3)}
+    tx = dqn.optimizer(cfg)
+    state = tx.init(params)
+    for _ in range(200):
+        state = tx.update({"a": jnp.ones(3)}, state, params)[1]
+    step = tx.update({"a": jnp.ones(3)}, tx.init(params), params)[0]["a"]
+    late = tx.update({"a": jnp.ones(3)}, state, params)[0]["a"]
+    np.testing.assert_allclose(step, -0.03, rtol=1e-4)
+    np.testing.assert_allclose(late, -0.003, rtol=1e-3)
+
+
 @pytest.mark.parametrize("network", [networks.QNetwork, networks.ClusterQNetwork])
 def test_networks_encode_map_and_distance_observations_alike(network):
     """A distance observation whose only reachable cell is the agent's (path length 0) encodes
@@ -290,6 +311,7 @@ def test_networks_encode_map_and_distance_observations_alike(network):
         ("conv", "fft", "conv must be one of"),
         ("features", (16,), "same, non-zero length"),
         ("tau", 0.0, "tau must be in"),
+        ("lr_decay_steps", 1000, "learning_rate_end must be a positive number"),
     ],
 )
 def test_config_rejects_bad_values(key, value, match):

@@ -101,6 +101,10 @@ class DQNConfig:
 
     # --- learning
     learning_rate: float = 3e-4
+    # learning_rate -> learning_rate_end linearly over the gradient steps of the first
+    # lr_decay_steps transitions after learning_starts (0: a constant learning_rate)
+    learning_rate_end: float = 0.0
+    lr_decay_steps: int = 0
     max_grad_norm: float = 10.0  # the gradient's global norm is clipped to this
     gamma: float = 0.9
     n_step: int = 1  # n-step returns: discounted rewards up to n transitions, then the bootstrap
@@ -243,7 +247,7 @@ def _check_numbers(c: DQNConfig) -> None:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     non_negative = (
         "grad_steps_per_iter learning_starts epsilon_decay_steps hidden seed eval_every demo_decay_steps "
-        "cluster_layers"
+        "cluster_layers lr_decay_steps"
     ).split()
     for name in non_negative:
         v = getattr(c, name)
@@ -273,6 +277,8 @@ def _check_numbers(c: DQNConfig) -> None:
         v = getattr(c, name)
         if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
             raise ValueError(f"{name} must be a positive number, got {v!r}")
+    if c.lr_decay_steps and not (isinstance(c.learning_rate_end, int | float) and c.learning_rate_end > 0):
+        raise ValueError(f"learning_rate_end must be a positive number, got {c.learning_rate_end!r}")
     if c.tau == 0:
         raise ValueError("tau must be in (0, 1], got 0 (the target would never move)")
 

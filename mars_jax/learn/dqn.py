@@ -81,8 +81,19 @@ def demo_schedule(config: DQNConfig) -> optax.Schedule:
     return optax.linear_schedule(config.demo_weight, config.demo_weight_end, max(config.demo_decay_steps, 1))
 
 
+def learning_rate(config: DQNConfig) -> float | optax.Schedule:
+    """The learning rate: constant, or a linear schedule over gradient steps (optax counts
+    updates) from ``learning_rate`` to ``learning_rate_end``, as many as the trainer takes in
+    ``lr_decay_steps`` transitions."""
+    if not config.lr_decay_steps:
+        return config.learning_rate
+    per_iter = config.num_envs * config.env_steps_per_iter
+    updates = max(config.lr_decay_steps // per_iter * config.grad_steps_per_iter, 1)
+    return optax.linear_schedule(config.learning_rate, config.learning_rate_end, updates)
+
+
 def optimizer(config: DQNConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.learning_rate))
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(learning_rate(config)))
 
 
 def double_dqn_targets(
