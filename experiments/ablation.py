@@ -47,12 +47,13 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "gamma-1": ("gamma 1", {"gamma": 1.0}),
     "no-charge": ("no relocation charge (the paper's local episodes)", {"charge_relocation": False}),
     "no-demo": ("no demonstrations (pure Double DQN)", {"demo_weight": 0.0, "demo_weight_end": 0.0}),
+    "constant-lr": ("a constant learning rate (no decay)", {"lr_decay_steps": 0}),
     "demo-only": (
         "demonstrations only (TD loss 1/100 of the margin)",
         {"demo_weight": 100.0, "demo_weight_end": 100.0},
     ),
 }
-SCALED = ("epsilon_decay_steps", "demo_decay_steps")
+SCALED = ("epsilon_decay_steps", "demo_decay_steps", "lr_decay_steps")  # those the config sets
 
 
 DEFAULT_CONFIG = ROOT / "configs" / "default.yaml"
@@ -73,7 +74,7 @@ def train_command(
     values = {}
     if budget != base["total_steps"]:
         scale = budget / base["total_steps"]
-        values = {k: int(base[k] * scale) for k in SCALED}
+        values = {k: int(base[k] * scale) for k in SCALED if k in base}
         iterations = budget // base["num_envs"]
         values["eval_every"] = max(1, iterations // 12)  # about a dozen validations per run
         values["checkpoint_every"] = max(1, iterations // 6)

@@ -48,6 +48,8 @@ def test_ablation_summary_and_commands(tmp_path, capsys):
     cmd = ablation.train_command(tmp_path / "c", 0, base["total_steps"] // 2, {}, map_yaml)
     assert cmd[cmd.index("--config") + 1] == str(map_yaml)
     assert f"epsilon_decay_steps={base['epsilon_decay_steps'] // 2}" in cmd
+    assert f"lr_decay_steps={base['lr_decay_steps'] // 2}" in cmd  # the default config sets none
+    assert not any(a.startswith("lr_decay_steps=") for a in ablation.train_command(tmp_path, 0, 1000, {}))
     # At the config's own budget, its own schedules: only the variant's keys follow the flags.
     cmd = ablation.train_command(tmp_path / "c", 0, base["total_steps"], {"n_step": 1}, map_yaml)
     assert cmd[-1] == "n_step=1" and not any(a.startswith("eval_every=") for a in cmd)
