@@ -2,6 +2,7 @@
 
     python experiments/map_probe.py                                   # about 1M states per network
     python experiments/map_probe.py --states 262144 --nets wavefront,cnn
+    python experiments/map_probe.py --size 200 --walk 2048 --reach-only   # greedy's path lengths only
 
 The map-only learner (``configs/map.yaml``) sees the 45x45 window's cell codes and nothing the
 planner computes. Before any RL run this asks whether a network can make greedy's choice from
@@ -58,11 +59,11 @@ def make_network(name: str, iterations: int, hidden: int):
     return networks.from_config(cfg)
 
 
-def collector(size: int, num_states: int):
+def collector(size: int, num_states: int, walk: int = WALK):
     """A jitted ``key -> (maps int8[N, 45, 45], greedy int32[N], frontier bool[N, 25], valid
-    bool[N], greedy's path length int32[N])`` of ``num_states`` states of fresh mazes (dead ends
-    are not valid: greedy has no choice there)."""
-    num_envs = max(1, num_states // WALK)
+    bool[N], greedy's path length int32[N])`` of ``num_states`` states of fresh mazes, in walks
+    of ``walk`` decisions (dead ends are not valid: greedy has no choice there)."""
+    num_envs = max(1, num_states // walk)
     env = ExplorationEnv(EnvConfig(size=size, observation="map"))
 
     def record(state):
@@ -74,10 +75,17 @@ def collector(size: int, num_states: int):
     def collect(key):
         k_maze, k_walk = jax.random.split(key)
         params = env.params_with_maze_bank(k_maze, num_envs, env.default_params)
-        out = frontier_walks(env, params, k_walk, num_envs, WALK, record, random_share=0.2)
+        out = frontier_walks(env, params, k_walk, num_envs, walk, record, random_share=0.2)
         return jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), out)
 
     return collect
+
+
+def reach(lengths: np.ndarray) -> dict[str, float]:
+    """Greedy's path lengths to its goal: the share within n steps for a few n, and quantiles."""
+    out = {f"within {n}": float(np.mean(lengths <= n)) for n in (16, 32, 48, 64, 96)}
+    out.update({f"p{q}": float(np.percentile(lengths, q)) for q in (50, 90, 99)})
+    return out
 
 
 def take(data, keep: np.ndarray):
@@ -133,6 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nets", default=",".join(NETS), help=f"networks to fit, of {', '.join(NETS)}")
     p.add_argument("--iterations", type=int, default=32, help="the wavefront network's iterations")
     p.add_argument("--hidden", type=int, default=8, help="the wavefront network's encoder width")
+    p.add_argument("--walk", type=int, default=WALK, help="held-out decisions per walk")
+    p.add_argument(
+        "--reach-only",
+        action="store_true",
+        help="only the held-out states' path lengths to greedy's goal (what the iterations must reach)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="experiments/results/map_probe.json")
     return p
@@ -160,7 +174,7 @@ def check(args: argparse.Namespace) -> list[str]:
     if bad or not nets:
         raise ValueError(f"--nets must name some of {', '.join(NETS)}, got {args.nets!r}")
     args.rates = learning_rates(args.lr, nets)
-    for name in ("states", "chunk", "heldout", "passes", "batch", "iterations", "hidden"):
+    for name in ("states", "chunk", "heldout", "passes", "batch", "iterations", "hidden", "walk"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name} must be at least 1, got {getattr(args, name)}")
     if args.chunk < args.batch or args.chunk < WALK:
@@ -212,7 +226,7 @@ def main(argv=None) -> int:
     print(f"map-only probe at {args.size}x{args.size} on {info['cpu']}, {info['date']}", flush=True)
     key = jax.random.key(args.seed)
     k_test, k_init, k_data = jax.random.split(key, 3)
-    test_data = collector(args.size, args.heldout)(k_test)
+    test_data = collector(args.size, args.heldout, args.walk)(k_test)
     test = take(test_data, np.asarray(test_data[3]))
     base = float(np.mean(test[1] == 12))
     # The wavefront sees paths of at most ``iterations`` steps: where greedy's goal lies farther
@@ -240,8 +254,14 @@ def main(argv=None) -> int:
         "args": vars(args),
         "base_rate": base,
         "goal_within_iterations": within,
+        "goal_path_length": reach(np.asarray(test_data[4])[np.asarray(test_data[3])]),
         "curve": curve,
     }
+    if args.reach_only:
+        write_json(args.out, payload)
+        print(markdown_table([payload["goal_path_length"]], [(k, k) for k in payload["goal_path_length"]]))
+        print(f"\nwrote {args.out}")
+        return 0
     stream(args, fits, collector(args.size, args.chunk), test, k_data, payload)
     final = [max((r for r in curve if r["network"] == n), key=lambda r: r["chunk"]) for n in names]
     payload["final"] = final

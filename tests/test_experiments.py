@@ -443,7 +443,15 @@ def test_map_probe_streams_chunks_and_refuses_bad_input(tmp_path, capsys):
     assert 0 < final["cnn"]["states"] <= 512 and final["cnn"]["states"] % 64 == 0
     assert all(0 <= r["heldout_agreement"] <= 1 for r in payload["curve"])
     assert 0 < payload["base_rate"] < 1
+    within = [payload["goal_path_length"][f"within {n}"] for n in (16, 32, 48, 64, 96)]
+    assert within == sorted(within) and 0 < within[0] and within[-1] == 1.0  # a 15x15 maze's paths
+    # --reach-only: the path lengths of longer walks, no fitting
+    reach_out = tmp_path / "reach.json"
+    assert map_probe.main([*argv, "--reach-only", "--walk", "512", "--out", str(reach_out)]) == 0
+    reach = json.loads(reach_out.read_text())
+    assert reach["curve"] == [] and reach["goal_path_length"]["p50"] <= reach["goal_path_length"]["p99"]
     for bad, match in [
+        (["--walk", "0"], "--walk must be at least 1"),
         (["--nets", "vin"], "--nets must name some of"),
         (["--lr", "cnn=0.1"], "--lr must give every network"),
         (["--lr", "fast"], "--lr must be a number"),
