@@ -231,41 +231,41 @@ def main(argv=None) -> int:
     base = float(np.mean(test[1] == 12))
     # The wavefront sees paths of at most ``iterations`` steps: where greedy's goal lies farther
     # it can only guess (its ceiling).
-    within = float(np.mean(np.asarray(test_data[4])[np.asarray(test_data[3])] <= args.iterations))
+    lengths = np.asarray(test_data[4])[np.asarray(test_data[3])]
+    within = float(np.mean(lengths <= args.iterations))
     print(
         f"  {len(test[1])} held-out states; own-cluster base rate {base:.3f}; greedy's goal within "
         f"{args.iterations} steps in {within:.3f}",
         flush=True,
     )
-    fits = [
-        Fit(
-            n,
-            make_network(n, args.iterations, args.hidden),
-            args.rates[n],
-            jax.random.fold_in(k_init, i),
-            test[0],
-        )
-        for i, n in enumerate(names)
-    ]
-    curve: list[dict] = []
     payload = {
         "benchmark": "map_probe",
         "machine": info,
         "args": vars(args),
         "base_rate": base,
         "goal_within_iterations": within,
-        "goal_path_length": reach(np.asarray(test_data[4])[np.asarray(test_data[3])]),
-        "curve": curve,
+        "goal_path_length": reach(lengths),
+        "curve": [],
     }
     if args.reach_only:
         write_json(args.out, payload)
         print(markdown_table([payload["goal_path_length"]], [(k, k) for k in payload["goal_path_length"]]))
         print(f"\nwrote {args.out}")
         return 0
+    fits = []
+    for i, n in enumerate(names):
+        net = make_network(n, args.iterations, args.hidden)
+        fits.append(Fit(n, net, args.rates[n], jax.random.fold_in(k_init, i), test[0]))
     stream(args, fits, collector(args.size, args.chunk), test, k_data, payload)
-    final = [max((r for r in curve if r["network"] == n), key=lambda r: r["chunk"]) for n in names]
+    finish(payload, names, args.out)
+    return 0
+
+
+def finish(payload: dict, names: list[str], out: str) -> None:
+    """Each network's last row as ``payload["final"]``, the JSON and the table."""
+    final = [max((r for r in payload["curve"] if r["network"] == n), key=lambda r: r["chunk"]) for n in names]
     payload["final"] = final
-    write_json(args.out, payload)
+    write_json(out, payload)
     print()
     cols = [
         ("network", "network"),
@@ -276,8 +276,7 @@ def main(argv=None) -> int:
         ("fit_s", "fit seconds"),
     ]
     print(markdown_table(final, cols))
-    print(f"\nown-cluster base rate (held-out): {base:.3f}; wrote {args.out}")
-    return 0
+    print(f"\nown-cluster base rate (held-out): {payload['base_rate']:.3f}; wrote {out}")
 
 
 if __name__ == "__main__":
