@@ -712,6 +712,14 @@ def test_wavefront_network_batches_and_comes_from_the_config():
     cfg = dqn.DQNConfig(observation="map", q_network="wavefront", wavefront_iterations=5, wavefront_hidden=3)
     built = networks.from_config(cfg)
     assert isinstance(built, networks.WavefrontQNetwork) and (built.iterations, built.hidden) == (5, 3)
+    # one step weight for the four directions: a scalar parameter, the Q-values of four equal ones
+    shared = networks.from_config(dataclasses.replace(cfg, wavefront_shared_step=True))
+    s_params = shared.init(jax.random.key(0), codes[:1])
+    assert s_params["params"]["step"].shape == () and params["params"]["step"].shape == (4,)
+    four = jax.tree_util.tree_map(lambda x: x, s_params)
+    four["params"]["step"] = jnp.full(4, 0.8)
+    s_params["params"]["step"] = jnp.asarray(0.8)
+    np.testing.assert_allclose(shared.apply(s_params, codes), built.apply(four, codes), rtol=1e-6)
     with pytest.raises(ValueError, match="q_network wavefront needs a map observation; features"):
         dqn.DQNConfig(observation="features", q_network="wavefront")
     with pytest.raises(ValueError, match="wavefront_iterations must be a positive integer"):

@@ -150,6 +150,7 @@ class DQNConfig:
     layer_norm: bool = True
     wavefront_iterations: int = 32  # wavefront: value iterations (the longest path it can see)
     wavefront_hidden: int = 8  # wavefront: width of its cell encoders
+    wavefront_shared_step: bool = False  # wavefront: one step weight for all four directions
 
     # --- host loop (train.py)
     seed: int = 0

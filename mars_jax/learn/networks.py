@@ -319,6 +319,7 @@ class WavefrontQNetwork(nn.Module):
     num_actions: int = 25
     iterations: int = 32  # the config's wavefront_iterations
     hidden: int = 8  # the config's wavefront_hidden
+    shared_step: bool = False  # the config's wavefront_shared_step: one w for all four directions
     observation: str = "map"
     path_bound: int = 96
 
@@ -331,7 +332,8 @@ class WavefrontQNetwork(nn.Module):
         enc = lambda name: nn.relu(CellConv(self.hidden, name=name)(x))  # noqa: E731
         gate = nn.sigmoid(nn.Dense(1, name="gate")(enc("gate_cells")))[..., 0]
         front = nn.Dense(1, name="frontier")(enc("frontier_cells"))[..., 0]
-        weight = self.param("step", nn.initializers.constant(0.9), (4,))
+        weight = self.param("step", nn.initializers.constant(0.9), () if self.shared_step else (4,))
+        weight = jnp.broadcast_to(weight, (4,))
         bias = self.param("cell_bias", nn.initializers.zeros, (s, s))
         scale = self.param("scale", nn.initializers.ones, ())
         v = wavefront(gate, weight, self.iterations)
@@ -344,12 +346,15 @@ def from_config(config: Any) -> nn.Module:
     """The Q-network of a run (a ``config.DQNConfig``; ``q_network``): ``"cnn"`` the paper's
     (``features``, ``strides``, ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one
     (``cluster_width``, ``cluster_layers``, ``dueling``, ``layer_norm``), ``"wavefront"`` the
-    value iteration (``wavefront_iterations``, ``wavefront_hidden``)."""
+    value iteration (``wavefront_iterations``, ``wavefront_hidden``, ``wavefront_shared_step``)."""
     env = config.env_config()
     reads = dict(num_actions=env.num_actions, observation=config.observation, path_bound=env.path_bound)
     if config.q_network == "wavefront":
         return WavefrontQNetwork(
-            iterations=config.wavefront_iterations, hidden=config.wavefront_hidden, **reads
+            iterations=config.wavefront_iterations,
+            hidden=config.wavefront_hidden,
+            shared_step=config.wavefront_shared_step,
+            **reads,
         )
     if config.q_network == "cluster":
         return ClusterQNetwork(
