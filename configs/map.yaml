@@ -1,6 +1,6 @@
 # The map-only learner: the paper's setting, a network that sees only the 45x45 map window
 # (cell codes and the agent's cell; no planner numbers, no distance channel), trained as the
-# default is. `python train.py --config configs/map.yaml`: 16 min on 2 CPU cores; its seed 0 is
+# default is. `python train.py --config configs/map.yaml`: 10 min on 2 CPU cores; its seed 0 is
 # checkpoints/map/. What it keeps of the paper and what
 # it changes: docs/training.md, "The map-only learner".
 # Every key is a field of mars_jax.learn.config.DQNConfig; override any of them as key=value.
@@ -18,9 +18,9 @@ action_mask: true        # the env's mask (not the network's): clusters whose go
 
 # batching: one gradient step an iteration (a wavefront step costs about 20x a cluster one);
 # 128 envs, 1 step of 256 samples per 128 transitions (the default's replay ratio of 2).
-# 1,000 iterations at about 1.0 s each on 2 cores: about 17 minutes.
+# 2,000 iterations at about 0.27 s each on 2 cores, with the validations: about 10 minutes.
 num_envs: 128
-total_steps: 128_000
+total_steps: 256_000
 env_steps_per_iter: 1
 grad_steps_per_iter: 1
 batch_size: 256
@@ -29,6 +29,8 @@ learning_starts: 8192
 
 # learning
 learning_rate: 3.0e-2    # the wavefront's few weights need larger steps (map_probe.py's best was 0.1)
+learning_rate_end: 3.0e-3  # and fall linearly to a tenth over the run (no late drift away from the best)
+lr_decay_steps: 240_000
 max_grad_norm: 10.0
 gamma: 0.99
 n_step: 5
@@ -39,15 +41,16 @@ tau: 1.0
 target_period: 500
 epsilon_start: 0.5
 epsilon_end: 0.02
-epsilon_decay_steps: 64_000
+epsilon_decay_steps: 128_000
 explore_feasible: 0.0
 
 # demonstrations toward the greedy local planner's cluster, as the default, but 10x the TD loss
 # at first (a DQfD-like start from the demonstrator: the margin loss sets the ranking before the
-# TD targets mean much), down to the default's 1x over the first 96k transitions
+# TD targets mean much), down to 3x over the first 192k transitions (at the default's 1x the TD
+# loss drew the policy away from greedy's choices and its validation fell)
 demo_weight: 10.0
-demo_weight_end: 1.0
-demo_decay_steps: 96_000
+demo_weight_end: 3.0
+demo_decay_steps: 192_000
 demo_margin: 0.8
 
 # network: a value iteration over the map from the agent's cell (networks.WavefrontQNetwork)
@@ -58,5 +61,5 @@ wavefront_hidden: 8
 seed: 0
 log_every: 20
 checkpoint_every: 400
-eval_every: 200
-eval_episodes: 32
+eval_every: 400
+eval_episodes: 128  # fixed validation mazes: 32 gave a flat curve about 0.03 of noise
