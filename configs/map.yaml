@@ -29,7 +29,7 @@ learning_starts: 8192
 
 # learning
 learning_rate: 3.0e-2    # the wavefront's few weights need larger steps (map_probe.py's best was 0.1)
-learning_rate_end: 3.0e-3  # and fall linearly to a tenth over the run (no late drift away from the best)
+learning_rate_end: 3.0e-3  # falling linearly to a tenth (one seed: no gain beyond the noise, docs/training.md)
 lr_decay_steps: 240_000
 max_grad_norm: 10.0
 gamma: 0.99
