@@ -48,6 +48,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "no-charge": ("no relocation charge (the paper's local episodes)", {"charge_relocation": False}),
     "no-demo": ("no demonstrations (pure Double DQN)", {"demo_weight": 0.0, "demo_weight_end": 0.0}),
     "constant-lr": ("a constant learning rate (no decay)", {"lr_decay_steps": 0}),
+    # the wavefront's start (configs/map.yaml): the code path with its gate prior, the soft max
+    "plain-start": (
+        "the wavefront's plain start (no code path or gate prior, a hard max)",
+        {"wavefront_code_skip": False, "wavefront_gate_prior": 0.0, "wavefront_pool_temperature": 0.0},
+    ),
+    "hard-max": ("a cluster's best cell (no soft max)", {"wavefront_pool_temperature": 0.0}),
     "demo-only": (
         "demonstrations only (TD loss 1/100 of the margin)",
         {"demo_weight": 100.0, "demo_weight_end": 100.0},

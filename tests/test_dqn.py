@@ -726,6 +726,81 @@ def test_wavefront_network_batches_and_comes_from_the_config():
         dqn.DQNConfig(observation="map", q_network="wavefront", wavefront_iterations=0)
 
 
+def test_wavefront_code_skip_starts_as_the_plain_network_and_alone_gives_path_lengths():
+    """``wavefront_code_skip``: zero weights at first (the plain network's Q-values), and with the
+    encoders silenced its gate weights on the cell's code make Q log(0.9) times the BFS path length."""
+    from mars_jax.testing import reference
+
+    codes = jax.random.choice(jax.random.key(5), jnp.array([1, 1, 1, 2], jnp.int8), (2, 45, 45))
+    codes = codes.at[:, 22, 22].set(1)
+    cfg = dqn.DQNConfig(observation="map", q_network="wavefront", wavefront_iterations=20, wavefront_hidden=2)
+    plain, skip = (
+        networks.from_config(cfg),
+        networks.from_config(dataclasses.replace(cfg, wavefront_code_skip=True)),
+    )
+    p_plain, p_skip = plain.init(jax.random.key(0), codes[:1]), skip.init(jax.random.key(0), codes[:1])
+    assert p_skip["params"]["gate_code"]["kernel"].shape == (4, 1)
+    np.testing.assert_allclose(skip.apply(p_skip, codes), plain.apply(p_plain, codes), rtol=1e-6)
+    params = jax.tree_util.tree_map(jnp.zeros_like, p_skip)
+    p = params["params"]
+    p["gate_code"]["kernel"] = p["gate_code"]["kernel"].at[1, 0].set(40.0)  # channel 1: FREE
+    p["gate"]["bias"] = p["gate"]["bias"].at[0].set(-20.0)
+    p["step"], p["scale"] = jnp.full(4, 0.9), jnp.ones(())
+    q = np.asarray(skip.apply(params, codes))
+    for b in range(2):
+        d = reference.bfs_distances(np.asarray(codes[b]) == 1, (22, 22), max_dist=20)
+        per_cluster = np.where(d >= 0, d, 10**6).reshape(5, 9, 5, 9).min(axis=(1, 3)).ravel()
+        near = per_cluster < 10**6
+        np.testing.assert_allclose(q[b][near], per_cluster[near] * np.log(0.9), rtol=1e-4, atol=1e-4)
+
+
+def test_wavefront_gate_prior_and_pool_temperature():
+    """``wavefront_gate_prior`` p: the gate's code weights start at -p, +p, -p, 0 (UNKNOWN, FREE,
+    WALL, the agent's cell); ``wavefront_pool_temperature`` t: a cluster's Q-value is
+    t logsumexp(score / t) over its cells, which tends to the best cell's as t falls."""
+    codes = jax.random.randint(jax.random.key(6), (2, 45, 45), 0, 3).astype(jnp.int8)
+    cfg = dqn.DQNConfig(observation="map", q_network="wavefront", wavefront_iterations=6, wavefront_hidden=3)
+    primed = networks.from_config(
+        dataclasses.replace(cfg, wavefront_code_skip=True, wavefront_gate_prior=3.0)
+    )
+    kernel = primed.init(jax.random.key(0), codes[:1])["params"]["gate_code"]["kernel"]
+    np.testing.assert_array_equal(kernel[:, 0], [-3.0, 3.0, -3.0, 0.0])
+    plain = networks.from_config(cfg)
+    params = plain.init(jax.random.key(0), codes[:1])
+    q_max = np.asarray(plain.apply(params, codes))
+    for t, tol in ((1.0, None), (0.01, 0.05)):
+        soft = networks.from_config(dataclasses.replace(cfg, wavefront_pool_temperature=t))
+        q = np.asarray(soft.apply(params, codes))
+        assert (q >= q_max - 1e-4).all()  # a logsumexp is at least the max
+        if tol is None:
+            assert (q - q_max).max() > 0.1  # and at t = 1 above it where cells are near the best
+        else:
+            np.testing.assert_allclose(q, q_max, atol=tol)
+    with pytest.raises(ValueError, match="wavefront_gate_prior starts the code path"):
+        dataclasses.replace(cfg, wavefront_gate_prior=2.0)
+    with pytest.raises(ValueError, match="wavefront_pool_temperature must be a non-negative number"):
+        dataclasses.replace(cfg, wavefront_pool_temperature=-1.0)
+
+
+def test_wavefront_value_head_shifts_every_q_value_by_one_state_value():
+    """``wavefront_value``: the same ranking network (the same initial weights) plus V(s), one
+    number per state added to all 25 Q-values, which moves with the map's contents."""
+    codes = jax.random.randint(jax.random.key(4), (3, 45, 45), 0, 3).astype(jnp.int8)
+    cfg = dqn.DQNConfig(observation="map", q_network="wavefront", wavefront_iterations=6, wavefront_hidden=4)
+    plain, valued = (
+        networks.from_config(cfg),
+        networks.from_config(dataclasses.replace(cfg, wavefront_value=True)),
+    )
+    p_plain = plain.init(jax.random.key(0), codes[:1])
+    p_valued = valued.init(jax.random.key(0), codes[:1])
+    assert set(p_valued["params"]) - set(p_plain["params"]) == {"value_cells", "value_hidden", "value"}
+    for name, leaf in p_plain["params"].items():  # adding the head leaves the others' initialisation
+        chex.assert_trees_all_equal(leaf, p_valued["params"][name])
+    shift = np.asarray(valued.apply(p_valued, codes) - plain.apply(p_plain, codes))
+    np.testing.assert_allclose(shift, np.broadcast_to(shift[:, :1], shift.shape), atol=1e-5)
+    assert np.ptp(shift[:, 0]) > 1e-4  # a state value, not a constant
+
+
 def test_wavefront_gradient_equals_autodiff_of_the_plain_loop():
     """The wavefront's own backward loop gives JAX's gradient of the same steps written plainly."""
 

@@ -2,12 +2,14 @@
 errors, and the ones cheap enough end to end on tiny inputs."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 from cli_checks import refuses
 
 pytestmark = pytest.mark.slow  # whole programs, subprocesses or learning runs: `-m "not slow"` skips them
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _fake_run(run_dir, vals, test, own):
@@ -461,3 +463,25 @@ def test_map_probe_streams_chunks_and_refuses_bad_input(tmp_path, capsys):
         assert map_probe.main([*argv, *bad, "--out", str(tmp_path / "bad.json")]) == 2
         assert match in capsys.readouterr().err
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_wavefront_inspect_reads_the_shipped_map_model_and_refuses_bad_input(tmp_path, capsys):
+    """The shipped map model's gate shuts walls and opens FREE cells, and it agrees with greedy
+    far above the own-cluster base rate; a missing model or a non-wavefront one is an error."""
+    from experiments import wavefront_inspect
+
+    out = tmp_path / "inspect.json"
+    assert (
+        wavefront_inspect.main([str(ROOT / "checkpoints" / "map"), "--states", "512", "--out", str(out)]) == 0
+    )
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["gate_free"] > 0.8 and row["gate_wall"] < 0.2
+    assert row["frontier_score_frontier"] > row["frontier_score_other_free"]
+    assert row["agreement"] > 0.93 and 0 <= row["agreement_greedy_leaves"] <= 1
+    assert wavefront_inspect.main([str(tmp_path / "nowhere")]) == 2
+    assert "no model at" in capsys.readouterr().err
+    assert (
+        wavefront_inspect.main([str(ROOT / "checkpoints" / "default"), "--states", "64", "--out", str(out)])
+        == 2
+    )
+    assert "not a wavefront one" in capsys.readouterr().err

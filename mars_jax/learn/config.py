@@ -151,6 +151,14 @@ class DQNConfig:
     wavefront_iterations: int = 32  # wavefront: value iterations (the longest path it can see)
     wavefront_hidden: int = 8  # wavefront: width of its cell encoders
     wavefront_shared_step: bool = False  # wavefront: one step weight for all four directions
+    wavefront_value: bool = False  # wavefront: a state-value head V(s) added to every Q-value
+    wavefront_code_skip: bool = False  # wavefront: gate and frontier score read the cell's code linearly too
+    # wavefront, with the code path: its gate weights start at +prior on FREE, -prior on UNKNOWN
+    # and WALL (0: the plain network's start)
+    wavefront_gate_prior: float = 0.0
+    wavefront_pool_temperature: float = (
+        0.0  # wavefront: a cluster's score, logsumexp at this temperature (0: max)
+    )
 
     # --- host loop (train.py)
     seed: int = 0
@@ -282,6 +290,12 @@ def _check_numbers(c: DQNConfig) -> None:
         raise ValueError(f"learning_rate_end must be a positive number, got {c.learning_rate_end!r}")
     if c.tau == 0:
         raise ValueError("tau must be in (0, 1], got 0 (the target would never move)")
+    for name in ("wavefront_gate_prior", "wavefront_pool_temperature"):
+        v = getattr(c, name)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not v >= 0:
+            raise ValueError(f"{name} must be a non-negative number, got {v!r}")
+    if c.wavefront_gate_prior and not c.wavefront_code_skip:
+        raise ValueError("wavefront_gate_prior starts the code path: set wavefront_code_skip: true")
 
 
 def _check_choices(c: DQNConfig) -> None:

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 
 from mars_jax.envs import observations
+from mars_jax.world import maps
 
 IMPLEMENTATIONS = ("im2col", "xla")
 
@@ -312,14 +313,22 @@ class WavefrontQNetwork(nn.Module):
     so that with a gate near 1 on FREE cells and near 0 elsewhere v is w^d, d the path length
     from the agent (the weights w_n start at 0.9). A cell's score is log v + f + b (b a learnt
     bias per window cell: the order of ties), and cluster a's Q-value is its best cell's score
-    times a learnt scale. Nothing but the map is read, no planner number and no distance
-    channel: the path lengths are the network's to compute, ``iterations`` steps deep.
+    times a learnt scale. With ``code_skip`` the gate's and the frontier score's logits also read
+    the cell's own one-hot code linearly (weights starting at 0): a direct path that dead ReLU
+    units cannot close. With ``value`` a state value V(s) (the window's mean encoding through a
+    small MLP) is added to every action's, carrying the state-dependent level of the TD targets.
+    Nothing but the map is read, no planner number and no distance channel: the path lengths
+    are the network's to compute, ``iterations`` steps deep.
     """
 
     num_actions: int = 25
     iterations: int = 32  # the config's wavefront_iterations
     hidden: int = 8  # the config's wavefront_hidden
     shared_step: bool = False  # the config's wavefront_shared_step: one w for all four directions
+    value: bool = False  # the config's wavefront_value: a state-value head added to every Q-value
+    code_skip: bool = False  # the config's wavefront_code_skip: the heads read the cell's code too
+    gate_prior: float = 0.0  # the config's wavefront_gate_prior: the code path's start on the gate
+    pool_temperature: float = 0.0  # the config's wavefront_pool_temperature: 0, a cluster's best cell
     observation: str = "map"
     path_bound: int = 96
 
@@ -330,23 +339,42 @@ class WavefrontQNetwork(nn.Module):
         b, s, _, _ = x.shape
         cell = s // per_side
         enc = lambda name: nn.relu(CellConv(self.hidden, name=name)(x))  # noqa: E731
-        gate = nn.sigmoid(nn.Dense(1, name="gate")(enc("gate_cells")))[..., 0]
-        front = nn.Dense(1, name="frontier")(enc("frontier_cells"))[..., 0]
+
+        def head(name: str, start: jax.Array) -> jax.Array:  # a cell's number from its neighbourhood
+            out = nn.Dense(1, name=name)(enc(f"{name}_cells"))
+            if self.code_skip:  # and from its own code, linearly, from weights ``start`` [C]
+                init = lambda *_: start[:, None]  # noqa: E731
+                out = out + nn.Dense(1, use_bias=False, kernel_init=init, name=f"{name}_code")(x)
+            return out[..., 0]
+
+        prior = self.gate_prior * (2.0 * (jnp.arange(x.shape[-1]) == maps.FREE) - 1.0)
+        gate = nn.sigmoid(head("gate", prior.at[maps.NUM_CHANNELS - 1].set(0.0)))
+        front = head("frontier", jnp.zeros(x.shape[-1]))
+
         weight = self.param("step", nn.initializers.constant(0.9), () if self.shared_step else (4,))
         weight = jnp.broadcast_to(weight, (4,))
         bias = self.param("cell_bias", nn.initializers.zeros, (s, s))
         scale = self.param("scale", nn.initializers.ones, ())
         v = wavefront(gate, weight, self.iterations)
         score = jnp.log(v + 1e-12) + front + bias
-        q = score.reshape(b, per_side, cell, per_side, cell).max(axis=(2, 4))
-        return (scale * q).reshape(b, self.num_actions).astype(jnp.float32)
+        cells = score.reshape(b, per_side, cell, per_side, cell)
+        if self.pool_temperature > 0:  # a soft max: every cell of a cluster gets some gradient
+            t = self.pool_temperature
+            q = scale * t * jax.nn.logsumexp(cells / t, axis=(2, 4)).reshape(b, -1)
+        else:
+            q = scale * cells.max(axis=(2, 4)).reshape(b, -1)
+        if self.value:  # V(s): the window's mean encoding -> a small MLP, the same for every action
+            pooled = enc("value_cells").mean(axis=(1, 2))
+            q = q + nn.Dense(1, name="value")(nn.relu(nn.Dense(4 * self.hidden, name="value_hidden")(pooled)))
+        return q.astype(jnp.float32)
 
 
 def from_config(config: Any) -> nn.Module:
     """The Q-network of a run (a ``config.DQNConfig``; ``q_network``): ``"cnn"`` the paper's
     (``features``, ``strides``, ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one
     (``cluster_width``, ``cluster_layers``, ``dueling``, ``layer_norm``), ``"wavefront"`` the
-    value iteration (``wavefront_iterations``, ``wavefront_hidden``, ``wavefront_shared_step``)."""
+    value iteration (``wavefront_iterations``, ``wavefront_hidden``, ``wavefront_shared_step``,
+    ``wavefront_value``)."""
     env = config.env_config()
     reads = dict(num_actions=env.num_actions, observation=config.observation, path_bound=env.path_bound)
     if config.q_network == "wavefront":
@@ -354,6 +382,10 @@ def from_config(config: Any) -> nn.Module:
             iterations=config.wavefront_iterations,
             hidden=config.wavefront_hidden,
             shared_step=config.wavefront_shared_step,
+            value=config.wavefront_value,
+            code_skip=config.wavefront_code_skip,
+            gate_prior=config.wavefront_gate_prior,
+            pool_temperature=config.wavefront_pool_temperature,
             **reads,
         )
     if config.q_network == "cluster":
