@@ -57,6 +57,14 @@ demo_margin: 0.8
 q_network: wavefront
 wavefront_iterations: 32  # paths up to 32 steps: greedy's goal lies within them in 98.6% of decisions (map_probe.py)
 wavefront_hidden: 8
+# the gate and the frontier score also read the cell's own code, linearly, and the gate's weights
+# on it start open on FREE cells and shut on the others (+4 / -4 logits): without that start about
+# half the seeds never learnt to shut the walls and stayed below the constant policy
+wavefront_code_skip: true
+wavefront_gate_prior: 4.0
+# a cluster's Q-value is a soft max (logsumexp at temperature 1) over its cells' scores, so that
+# every cell, the frontier cells among them, gets some of the gradient, not only the best one
+wavefront_pool_temperature: 1.0
 
 seed: 0
 log_every: 20
