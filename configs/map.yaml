@@ -1,6 +1,6 @@
 # The map-only learner: the paper's setting, a network that sees only the 45x45 map window
 # (cell codes and the agent's cell; no planner numbers, no distance channel), trained as the
-# default is. `python train.py --config configs/map.yaml`: 10 min on 2 CPU cores; its seed 0 is
+# default is. `python train.py --config configs/map.yaml`: 10-20 min on 2 CPU cores; its seed 0 is
 # checkpoints/map/. What it keeps of the paper and what
 # it changes: docs/training.md, "The map-only learner".
 # Every key is a field of mars_jax.learn.config.DQNConfig; override any of them as key=value.
@@ -18,7 +18,7 @@ action_mask: true        # the env's mask (not the network's): clusters whose go
 
 # batching: one gradient step an iteration (a wavefront step costs about 20x a cluster one);
 # 128 envs, 1 step of 256 samples per 128 transitions (the default's replay ratio of 2).
-# 2,000 iterations at about 0.27 s each on 2 cores, with the validations: about 10 minutes.
+# 2,000 iterations at 0.27-0.55 s each on 2 cores (the machine varies), with the validations: 10-20 min.
 num_envs: 128
 total_steps: 256_000
 env_steps_per_iter: 1

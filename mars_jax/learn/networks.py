@@ -374,7 +374,8 @@ def from_config(config: Any) -> nn.Module:
     (``features``, ``strides``, ``hidden``, ``conv``), ``"cluster"`` the cluster-aligned one
     (``cluster_width``, ``cluster_layers``, ``dueling``, ``layer_norm``), ``"wavefront"`` the
     value iteration (``wavefront_iterations``, ``wavefront_hidden``, ``wavefront_shared_step``,
-    ``wavefront_value``)."""
+    ``wavefront_value``, ``wavefront_code_skip``, ``wavefront_gate_prior``,
+    ``wavefront_pool_temperature``)."""
     env = config.env_config()
     reads = dict(num_actions=env.num_actions, observation=config.observation, path_bound=env.path_bound)
     if config.q_network == "wavefront":
