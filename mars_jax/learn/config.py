@@ -156,9 +156,7 @@ class DQNConfig:
     # wavefront, with the code path: its gate weights start at +prior on FREE, -prior on UNKNOWN
     # and WALL (0: the plain network's start)
     wavefront_gate_prior: float = 0.0
-    wavefront_pool_temperature: float = (
-        0.0  # wavefront: a cluster's score, logsumexp at this temperature (0: max)
-    )
+    wavefront_pool_temperature: float = 0.0  # wavefront: a cluster's score, a soft max (0: the max)
 
     # --- host loop (train.py)
     seed: int = 0

@@ -313,10 +313,13 @@ class WavefrontQNetwork(nn.Module):
     so that with a gate near 1 on FREE cells and near 0 elsewhere v is w^d, d the path length
     from the agent (the weights w_n start at 0.9). A cell's score is log v + f + b (b a learnt
     bias per window cell: the order of ties), and cluster a's Q-value is its best cell's score
-    times a learnt scale. With ``code_skip`` the gate's and the frontier score's logits also read
-    the cell's own one-hot code linearly (weights starting at 0): a direct path that dead ReLU
-    units cannot close. With ``value`` a state value V(s) (the window's mean encoding through a
-    small MLP) is added to every action's, carrying the state-dependent level of the TD targets.
+    (with ``pool_temperature`` t > 0 a soft max, t logsumexp(score / t), so that every cell
+    gets some gradient) times a learnt scale. With ``code_skip`` the gate's and the frontier
+    score's logits also read the cell's own one-hot code linearly, the gate's weights starting
+    at +``gate_prior`` on FREE and -``gate_prior`` on UNKNOWN and WALL (0 on the agent's cell),
+    the frontier score's at 0: a direct path that dead ReLU units cannot close. With ``value``
+    a state value V(s) (the window's mean encoding through a small MLP) is added to every
+    action's, carrying the state-dependent level of the TD targets.
     Nothing but the map is read, no planner number and no distance channel: the path lengths
     are the network's to compute, ``iterations`` steps deep.
     """
@@ -358,14 +361,12 @@ class WavefrontQNetwork(nn.Module):
         v = wavefront(gate, weight, self.iterations)
         score = jnp.log(v + 1e-12) + front + bias
         cells = score.reshape(b, per_side, cell, per_side, cell)
-        if self.pool_temperature > 0:  # a soft max: every cell of a cluster gets some gradient
-            t = self.pool_temperature
-            q = scale * t * jax.nn.logsumexp(cells / t, axis=(2, 4)).reshape(b, -1)
-        else:
-            q = scale * cells.max(axis=(2, 4)).reshape(b, -1)
+        t = self.pool_temperature  # > 0: a soft max, so every cell of a cluster gets some gradient
+        pooled = t * jax.nn.logsumexp(cells / t, axis=(2, 4)) if t > 0 else cells.max(axis=(2, 4))
+        q = scale * pooled.reshape(b, -1)
         if self.value:  # V(s): the window's mean encoding -> a small MLP, the same for every action
-            pooled = enc("value_cells").mean(axis=(1, 2))
-            q = q + nn.Dense(1, name="value")(nn.relu(nn.Dense(4 * self.hidden, name="value_hidden")(pooled)))
+            window = enc("value_cells").mean(axis=(1, 2))
+            q = q + nn.Dense(1, name="value")(nn.relu(nn.Dense(4 * self.hidden, name="value_hidden")(window)))
         return q.astype(jnp.float32)
 
 
